@@ -32,7 +32,7 @@ os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
 def make_scans(folder: Path, count: int, points: int) -> list[Path]:
     """Jittered-grid height fields (tests/conftest.py style) with 3-5 disc holes each, as binary PLY."""
-    from stages.scan_io import write_points_ply
+    from stages.load import write_points_ply
     from tests.conftest import jittered_grid
 
     n = int(round(np.sqrt(points)))

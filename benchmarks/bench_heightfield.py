@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from stages.detect import Detect  # noqa: E402
 from stages.load import Load  # noqa: E402
 from stages.project import Project  # noqa: E402
-from stages.scan_io import write_points_ply  # noqa: E402
+from stages.load import write_points_ply  # noqa: E402
 from stages.types import Scan  # noqa: E402
 
 

@@ -17,9 +17,9 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from stages.fill_powell_sabin import fit_powell_sabin  # noqa: E402
-from stages.ps_spline import PSSpace  # noqa: E402
-from stages.regions import Ellipse  # noqa: E402
+from stages.fill.powell_sabin import fit_powell_sabin  # noqa: E402
+from stages.fill.powell_sabin.spline import PSSpace  # noqa: E402
+from stages.fill.regions import Ellipse  # noqa: E402
 from results_md import write_from_marker  # noqa: E402
 
 OUT = os.path.join(ROOT, "benchmarks", "results", "ps.md")
@@ -50,7 +50,7 @@ def semisphere(xy):
 
 
 def constrained_section(repeat=3):
-    """Seconds per constrained solve (the checks of tests/test_ps_constraints.py and the paper's tables)."""
+    """Seconds per constrained solve (the checks of tests/stages/fill/powell_sabin/test_constraints.py and the paper's tables)."""
     g = (np.arange(100) + 0.5) / 100
     G = np.stack(np.meshgrid(g, g, indexing="ij"), axis=-1).reshape(-1, 2)
     cases = [("Franke T⁹ k=7 A=0.8", franke, dict(m=9, area=0.8)),
@@ -78,11 +78,11 @@ def constrained_section(repeat=3):
             rows.append((label, solver, r.n_unknowns, min(ts), float(np.median(ts)), min(cs), t_solve,
                          len(r.candidates), f"{r.iterations} / {its}", r.formulation, ach, r.E_r))
             print(rows[-1])
-    # pipeline stage on the dome scan of tests/test_fill_ps_stage.py
+    # pipeline stage on the dome scan of tests/stages/fill/powell_sabin/test_stage.py
     sys.path.insert(0, os.path.join(ROOT, "tests"))
-    from conftest import dome, make_scan  # noqa: E402
+    from tests.conftest import dome, make_scan  # noqa: E402
     from pipeline.runner import repair  # noqa: E402
-    from stages.fill_ps_stage import FillPowellSabin  # noqa: E402
+    from stages.fill.powell_sabin import FillPowellSabin  # noqa: E402
     default = dict((o.name, o.default) for o in FillPowellSabin.options)["solver"]
     scan = make_scan(dome, [(0.8, 0.8, 0.2)])
     srows = []
@@ -119,7 +119,7 @@ def constrained_section(repeat=3):
     for (label, solver, n, tmin, tmed, cmin, tsol, nc, its, form, ach, er) in rows:
         lines.append(f"| {label} | {solver} | {n} | {tmin:.2f} s ({tmed:.2f}) | {cmin:.2f} s | {tsol:.2f} s | {nc} | "
                      f"{its} | {form} | {ach} | {er:.10g} |")
-    lines += ["", "Pipeline stage `fill.powell_sabin` on the dome scan of `tests/test_fill_ps_stage.py` "
+    lines += ["", "Pipeline stage `fill.powell_sabin` on the dome scan of `tests/stages/fill/powell_sabin/test_stage.py` "
               "(hole r = 0.2 at the peak, n = 564 unknowns, L = 2.1e5 facets at k = 7, n·L = 1.2e8; `repair` end to "
               f"end, including load/project/detect/stitch; best of 2 runs, the other in brackets).  Stage default "
               f"solver: `{default}`.", "",

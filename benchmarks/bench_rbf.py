@@ -21,9 +21,10 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-import stages.fill_rbf as F  # noqa: E402
-from stages.fill_rbf import fill_hole_rbf, fit_rbf_tension  # noqa: E402
-from stages.regions import CellRegion, Ellipse  # noqa: E402
+import stages.fill.rbf_tension.fit as F  # noqa: E402
+import stages.fill.rbf_tension.kernel as K  # noqa: E402
+from stages.fill.rbf_tension import fill_hole_rbf, fit_rbf_tension  # noqa: E402
+from stages.fill.regions import CellRegion, Ellipse  # noqa: E402
 from results_md import write_from_marker  # noqa: E402
 
 OUT = os.path.join(ROOT, "benchmarks", "results", "rbf.md")
@@ -68,8 +69,8 @@ def case(M, k, reps):
     cpu = []
     warm, warm_med = best_of(lambda: fit(xy, z, k), reps, cpu)
     # breakdown (warm)
-    frame = F._Frame(UNIT)
-    basis = F._Basis(frame.to_n(F.uniform_centers(UNIT, k)), 1.0, "reduced", frame.extent)
+    frame = K._Frame(UNIT)
+    basis = K._Basis(frame.to_n(K.uniform_centers(UNIT, k)), 1.0, "reduced", frame.extent)
     t_gram, _ = best_of(lambda: F._gram(basis, F._omega_rule(basis.c, basis.extent)), 1 if M > 1e5 else 5)
     t_asm, _ = best_of(lambda: F._assemble_data(basis, frame, xy, z), max(1, reps // 2))
     t_mom, _ = best_of(lambda: F._hole_moments(basis, frame, H1), max(1, reps // 2))
@@ -140,8 +141,8 @@ def main():
                "V = V^e, reduced kernel.  *cold* = first call, Gram matrices included; *warm* = Gram matrices "
                "from the layout cache (uniform k×k layout and tension); *assembly* = PᵀP, Pᵀz (blocked, 2 "
                "threads for large M); *moments* = ∫_H ω_j (polar rules re-centred on the "
-               f"{int(H1.contains(F.uniform_centers(UNIT, 5)).sum())} / "
-               f"{int(H1.contains(F.uniform_centers(UNIT, 10)).sum())} centres inside H₁); "
+               f"{int(H1.contains(K.uniform_centers(UNIT, 5)).sum())} / "
+               f"{int(H1.contains(K.uniform_centers(UNIT, 10)).sum())} centres inside H₁); "
                "peak MB = tracemalloc peak during one warm fit, inputs excluded.", "",
                "| case | cold s | warm s | warm median s | warm CPU s | Gram s | assembly s | moments s | peak MB | "
                "input MB |",

@@ -22,7 +22,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_heightfield import synthetic  # noqa: E402
-from stages.scan_io import write_points_ply  # noqa: E402
+from stages.load import write_points_ply  # noqa: E402
 
 
 def main():

@@ -28,7 +28,7 @@ from bench_heightfield import synthetic  # noqa: E402
 
 
 def big_scan(n, preview):
-    from stages.scan_io import write_points_ply
+    from stages.load import write_points_ply
 
     scanmend = Path(sys.executable).parent / "scanmend"
     with tempfile.TemporaryDirectory() as tmp:

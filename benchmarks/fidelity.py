@@ -36,15 +36,16 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "sample_scans"))  # the seed papers' test surfaces
 os.environ.setdefault("MPLBACKEND", "Agg")
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
 from scipy import ndimage  # noqa: E402
 
+import paper_surfaces as tf  # noqa: E402
 from pipeline.registry import STAGES  # noqa: E402
 from pipeline.runner import inspect, resolve_pipeline  # noqa: E402
-from stages import testfunctions as tf  # noqa: E402
-from stages.fill import hole_region, rim_plane, ring_points  # noqa: E402
+from stages.fill.contract import hole_region, rim_plane, ring_points  # noqa: E402
 from stages.types import Scan  # noqa: E402
 
 _EIGHT = np.ones((3, 3), dtype=bool)
@@ -432,7 +433,7 @@ def true_volume(ctx, eh):
 
 def true_area_hstar(ctx, eh):
     """Graph area of the truth over the Powell-Sabin H* of this hole (triangles from the kernel)."""
-    import stages.fill_ps_stage as ps
+    import stages.fill.powell_sabin.stage as ps
 
     seen = {}
     orig = ps.fill_hole_ps

@@ -29,7 +29,7 @@ from hypothesis import HealthCheck, given, seed, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from pipeline.config import ConfigError, build_pipeline, load_config, parse_setting  # noqa: E402
-from stages.scan_io import ScanReadError, read_scan, write_las_points, write_points_ply  # noqa: E402
+from stages.load import ScanReadError, read_scan, write_las_points, write_points_ply  # noqa: E402
 
 NUMBERS = [b"0", b"1", b"2", b"-1", b"3", b"255", b"65535", b"4294967295", b"18446744073709551616",
            b"99999999999", b"nan", b"inf", b"1e308", b"-0", b"0x10", b" "]

@@ -18,9 +18,9 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from stages.fill_powell_sabin import fit_powell_sabin  # noqa: E402
-from stages.ps_spline import integrate_over_triangles  # noqa: E402
-from stages.regions import Ellipse  # noqa: E402
+from stages.fill.powell_sabin import fit_powell_sabin  # noqa: E402
+from stages.fill.powell_sabin.spline import integrate_over_triangles  # noqa: E402
+from stages.fill.regions import Ellipse  # noqa: E402
 from results_md import write_before_marker  # noqa: E402
 
 DISK = Ellipse(center=(0.5, 0.5), semi_axes=(0.225, 0.225))
@@ -225,7 +225,7 @@ def constrained_tables(P):
     lines.append("")
 
     # ---------------- A^opt variants (issue item 5)
-    from stages import ps_constraints as pc
+    from stages.fill.powell_sabin import constraints as pc
     lines += ["## A^opt estimators (T⁹ and T⁵, k = 7): relative error vs the exact area of h over H*", "",
               "| method | Franke T⁵ | Franke T⁹ | semisphere T⁵ | semisphere T⁹ |", "|---|---|---|---|---|"]
     res = {}

@@ -21,8 +21,8 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from stages.fill_rbf import fit_rbf_tension  # noqa: E402
-from stages.regions import Ellipse  # noqa: E402
+from stages.fill.rbf_tension import fit_rbf_tension  # noqa: E402
+from stages.fill.regions import Ellipse  # noqa: E402
 from results_md import write_before_marker  # noqa: E402
 
 OUT = os.path.join(ROOT, "benchmarks", "results", "rbf.md")

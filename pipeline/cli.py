@@ -11,7 +11,7 @@ from pathlib import Path
 import click
 
 from stages.base import StageError
-from stages.scan_io import SUPPORTED_EXTENSIONS, ScanReadError, ScanWriteError
+from stages.load import SUPPORTED_EXTENSIONS, ScanReadError, ScanWriteError
 
 from . import __version__
 from .config import ConfigError, parse_setting
@@ -119,8 +119,8 @@ def inspect_cmd(scan, config, as_json, png):
     rows = [dict(hole_summary(h, found.field, found.scan), skip_reason=h.skip_reason) for h in found.holes]
     f = found.field
     if png is not None:
-        from stages.preview import render_hole_map
-        from stages.scan_io import atomic_write
+        from stages.export.preview import render_hole_map
+        from stages.load import atomic_write
 
         atomic_write(png, lambda tmp: render_hole_map(tmp, f, found.holes, title=Path(scan).name),
                      protect=[scan])

@@ -13,9 +13,11 @@ KINDS = ("load", "project", "detect", "fill", "stitch", "export")
 
 STAGES: dict[str, type[Stage]] = {}
 
-# modules that define stages (each imported at start-up: one that fails to import is a bug, not an option)
-_MODULES = ("stages.load", "stages.project", "stages.detect", "stages.fill", "stages.stitch", "stages.export",
-            "stages.fill_rbf_stage", "stages.fill_ps_stage", "stages.fill_auto")
+# every stage type; a stage's type is its module path under ``stages/`` (``fill.rbf_tension`` is
+# ``stages.fill.rbf_tension``), so the tree is the map of the pipeline. Each is imported at start-up: one that fails
+# to import is a bug, not an option.
+_TYPES = ("load", "project", "detect", "fill.biharmonic", "fill.rbf_tension", "fill.powell_sabin", "fill.auto",
+          "stitch", "export")
 
 
 def register(cls: type[Stage]) -> type[Stage]:
@@ -26,11 +28,13 @@ def register(cls: type[Stage]) -> type[Stage]:
 
 
 def _discover():
-    for modname in _MODULES:
-        mod = importlib.import_module(modname)
-        for obj in vars(mod).values():
-            if isinstance(obj, type) and issubclass(obj, Stage) and obj.name and obj.__module__ == modname:
-                register(obj)
+    for stage_type in _TYPES:
+        mod = importlib.import_module(f"stages.{stage_type}")
+        found = [obj for obj in vars(mod).values()
+                 if isinstance(obj, type) and issubclass(obj, Stage) and obj.name == stage_type]
+        if len(found) != 1:
+            raise ImportError(f"module stages.{stage_type} defines {len(found)} stages named {stage_type!r}, not one")
+        register(found[0])
 
 
 def get_stage(name: str) -> type[Stage]:

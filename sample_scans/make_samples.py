@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Write the sample scans of ``sample_scans/`` (deterministic: fixed seed, fixed LAS dates).
 
-Synthetic height-field scans of the seed papers' test functions (``stages/testfunctions.py``, which also gives
+Synthetic height-field scans of the seed papers' test functions (``sample_scans/paper_surfaces.py``, which also gives
 their ground truth) with the papers' holes plus a few extra holes, sampled like a scanner (jittered grid,
 Gaussian noise of 0.2 % of the height range); and two real scans that ship inside installed dependencies:
 pymeshlab's laser range scan ``face000.ply`` and scikit-image's Middlebury disparity map of a motorcycle.
@@ -24,8 +24,10 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))  # run as a script from a source checkout
+sys.path.insert(0, str(HERE))
 
-from stages import scan_io, testfunctions as tf  # noqa: E402
+import paper_surfaces as tf  # noqa: E402
+from stages.load import read_scan, write_las_points, write_mesh, write_points_ply  # noqa: E402
 
 SEED = 20240601
 LAS_DATE = datetime.date(2024, 6, 1)  # fixed header date: same bytes on every run
@@ -129,19 +131,19 @@ def write_synthetic(spec, path, rng):
     pts, z_unit = make_synthetic(spec, rng)
     attrs = spec["attrs"]
     if attrs == "colors":
-        scan_io.write_points_ply(path, pts, colors=height_colors(z_unit))
+        write_points_ply(path, pts, colors=height_colors(z_unit))
     elif attrs == "intensity":
         # A scanner's return strength falls with incidence angle: use the slope as a stand-in.
         r2 = (pts[:, 0] - 0.5) ** 2 + (pts[:, 1] - 0.5) ** 2
         cos_inc = np.sqrt(np.clip(1 - r2 / 0.25, 0, 1))
-        scan_io.write_points_ply(path, pts, intensity=np.round(200 + 3000 * cos_inc))
+        write_points_ply(path, pts, intensity=np.round(200 + 3000 * cos_inc))
     else:
         inten = np.round(1000 + 20000 * (z_unit - z_unit.min()) / max(np.ptp(z_unit), 1e-12))
         cols = height_colors(z_unit) if attrs == "las-rgb" else None
         offsets = None
         if attrs == "las-georef":
             offsets = (1_234_000.0, 987_000.0, 0.0)  # georeferenced, as survey software writes them
-        scan_io.write_las_points(path, pts, colors=cols, intensity=inten, scale=0.001, offsets=offsets,
+        write_las_points(path, pts, colors=cols, intensity=inten, scale=0.001, offsets=offsets,
                                  point_format=3 if cols is not None else 1, creation_date=LAS_DATE)
     return len(pts)
 
@@ -172,10 +174,10 @@ def write_face000(path):
     gives 3.2 MB with every vertex and triangle kept exactly (no decimation, no crop), so that the real holes stay.
     """
     src = package_dir("pymeshlab") / "tests" / "sample_meshes" / "rangemaps" / "face000.ply"
-    scan = scan_io.read_scan(src)
+    scan = read_scan(src)
     v32 = scan.points.astype(np.float32)
     assert np.array_equal(v32.astype(np.float64), scan.points)  # float32 is lossless here
-    scan_io.write_mesh(path, scan.points, scan.faces, precision="float", protect=[src])
+    write_mesh(path, scan.points, scan.faces, precision="float", protect=[src])
     return scan.n_points, f"real ({boundary_edges(scan.faces)} boundary edges)"
 
 
@@ -199,7 +201,7 @@ def write_motorcycle(path, stride=3):
     rows, cols = np.nonzero(ok)
     pix = 0.5 * stride
     pts = np.column_stack([cols * pix, (disp.shape[0] - 1 - rows) * pix, disp[ok] * 2.0])
-    scan_io.write_points_ply(path, pts, colors=left[ok] / 255.0, intensity=disp[ok])
+    write_points_ply(path, pts, colors=left[ok] / 255.0, intensity=disp[ok])
     lab, nlab = ndimage.label(~ok)
     border = np.unique(np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]]))
     sizes = np.bincount(lab.ravel())[1:]

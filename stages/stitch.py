@@ -11,7 +11,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .base import Option, Stage
-from .fill import hole_region
+from .fill.contract import hole_region
 from .types import HeightField, Hole, Patch, Scan
 from .validate import integer, number
 

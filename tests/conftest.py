@@ -57,6 +57,6 @@ def dome_scan():
 
 @pytest.fixture
 def dome_ply(tmp_path, dome_scan):
-    from stages.scan_io import write_points_ply
+    from stages.load import write_points_ply
 
     return write_points_ply(tmp_path / "dome.ply", dome_scan.points)

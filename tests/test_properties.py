@@ -14,11 +14,11 @@ from hypothesis.extra import numpy as hnp
 
 import pipeline
 from pipeline.registry import STAGES
-from stages.fill import ring_points, sane_height_range
-from stages.scan_io import read_scan, write_las, write_las_points, write_points_ply
+from stages.fill.contract import ring_points, sane_height_range
+from stages.load import read_scan, write_las, write_las_points, write_points_ply
 from stages.types import Scan
 from tests.conftest import jittered_grid
-from tests.test_side_effects import digest
+from tests.stages.test_side_effects import digest
 
 FAST = settings(max_examples=12, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])

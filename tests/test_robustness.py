@@ -22,16 +22,16 @@ import pipeline
 from pipeline.cli import main
 from pipeline.config import ConfigError
 from pipeline.runner import resolve_pipeline
-from stages.fill import FillBiharmonic, FillStage, ring_points, sane_height_range
-from stages.scan_io import ScanReadError, read_scan, write_points_ply
+from stages.fill.contract import FillStage, ring_points, sane_height_range
+from stages.load import ScanReadError, read_scan, write_points_ply
 from tests.conftest import sha256
 from tests.data.make_bad_corpus import (BAD_CONFIGS, BAD_SCANS, ONE_CELL_GRID, dome, hard_scan, make_corpus, make_runtime_only,
                                         tiny_holes)
-from tests.test_cli import one_line_error
-from tests.test_fill_contract import Exploding
+from tests.pipeline.test_cli import one_line_error
+from tests.stages.fill.test_contract import Exploding
 
 SCANMEND = Path(sys.executable).parent / "scanmend"
-TEMP = re.compile(r"^\..+\.tmp")  # the hidden temporary names of scan_io.atomic_path
+TEMP = re.compile(r"^\..+\.tmp")  # the hidden temporary names of stages.load.atomic_path
 
 
 @pytest.fixture(scope="module")
@@ -305,7 +305,7 @@ class NotConverging(FillStage):
 
 
 class ExplodingFill(Exploding):
-    """test_fill_contract's exploding method, under a name of its own for the registry."""
+    """tests/stages/fill/test_contract.py's exploding method, under a name of its own for the registry."""
 
     name = "fill.test_exploding"
 
@@ -339,7 +339,7 @@ def test_non_converging_method_falls_back_in_the_report(registered):
 
 
 def test_biharmonic_leaving_the_sane_range_is_clipped_and_reported(registered, monkeypatch):
-    import stages.fill as fill
+    import stages.fill.biharmonic as fill
 
     real = fill.inpaint_biharmonic_unclipped
     monkeypatch.setattr(fill, "inpaint_biharmonic_unclipped", lambda img, unknown: real(img, unknown) + 1e3 * unknown)

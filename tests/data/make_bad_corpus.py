@@ -128,7 +128,7 @@ def _points(n=_N, seed=0):
 def make_corpus(outdir) -> dict:
     """Write every bad scan and config into ``outdir``; returns ``{name: (path, expected cause)}`` for scans and
     ``{name: (path, expected message)}`` for configs, merged (config names are those of BAD_CONFIGS)."""
-    from stages.scan_io import write_las_points
+    from stages.load import write_las_points
 
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)

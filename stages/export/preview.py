@@ -1,0 +1,84 @@
+"""Headless before/after preview of a repair, rendered with pyvista (VTK falls back to EGL + Mesa)."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from stages.types import HeightField
+
+__all__ = ["render_preview", "render_hole_map"]
+
+
+def _pyvista():
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")  # no X server here
+    import pyvista as pv
+
+    pv.OFF_SCREEN = True
+    return pv
+
+
+def _height_grid(pv, field: HeightField, values):
+    ny, nx = values.shape
+    h = field.cell_size
+    grid = pv.ImageData(dimensions=(nx + 1, ny + 1, 1), spacing=(h, h, 1.0),
+                        origin=(field.grid_origin[0], field.grid_origin[1], 0.0))
+    grid.cell_data["height"] = values.ravel()  # x fastest, as VTK orders cells
+    return grid
+
+
+def _outline(pv, field: HeightField, hole_masks):
+    """Polylines around the hole cells (contour of the 0/1 mask at 0.5)."""
+    ny, nx = field.shape
+    mask = np.zeros((ny, nx), dtype=float)
+    for rows, cols, m in hole_masks:
+        mask[rows, cols] = np.maximum(mask[rows, cols], m)
+    h = field.cell_size
+    pts = pv.ImageData(dimensions=(nx, ny, 1), spacing=(h, h, 1.0),
+                       origin=(field.grid_origin[0] + h / 2, field.grid_origin[1] + h / 2, 0.0))
+    pts.point_data["m"] = mask.ravel()
+    return pts.contour([0.5], scalars="m")
+
+
+def _plot(path, panels, field, outline, title):
+    pv = _pyvista()
+    plotter = pv.Plotter(off_screen=True, shape=(1, len(panels)), window_size=(700 * len(panels), 640),
+                         border=False)
+    finite = np.concatenate([v[np.isfinite(v)] for _, v in panels])
+    clim = (float(finite.min()), float(finite.max())) if len(finite) else (0.0, 1.0)
+    for k, (label, values) in enumerate(panels):
+        plotter.subplot(0, k)
+        grid = _height_grid(pv, field, values)
+        plotter.add_mesh(grid.threshold(scalars="height", value=clim, all_scalars=False) if np.isnan(values).any()
+                         else grid, scalars="height", cmap="viridis", clim=clim, show_scalar_bar=(k == len(panels) - 1),
+                         scalar_bar_args={"title": "height"})
+        if outline is not None and outline.n_points:
+            plotter.add_mesh(outline.translate((0, 0, 1e-3), inplace=False), color="red", line_width=2)
+        plotter.add_text(f"{label}{' — ' + title if k == 0 and title else ''}", font_size=10)
+        plotter.view_xy()
+        plotter.enable_parallel_projection()
+    plotter.screenshot(str(path))
+    plotter.close()
+
+
+def render_hole_map(path, field: HeightField, holes, *, title=""):
+    """PNG of the height field (local frame, viewed from +z) with the holes outlined in red."""
+    outline = _outline(_pyvista(), field, [(h.window[0], h.window[1], h.mask) for h in holes]) if holes else None
+    _plot(path, [("height field", np.array(field.height))], field, outline, title)
+
+
+def render_preview(path, scan_in, field: HeightField, holes, patches, repaired):
+    """PNG: the height field before (holes empty) and after (patch heights in the hole cells), holes outlined."""
+    after = np.array(field.height)
+    by_id = {h.id: h for h in holes}
+    for p in patches:
+        if p.surface is None:
+            continue
+        hole = by_id[p.hole_id]
+        rows, cols = hole.window
+        sub = after[rows, cols]
+        sub[p.mask] = p.heights
+    outline = _outline(_pyvista(), field, [(h.window[0], h.window[1], h.mask) for h in holes]) if holes else None
+    name = scan_in.source.name if scan_in.source is not None else ""
+    _plot(path, [("before", np.array(field.height)), ("after", after)], field, outline, name)

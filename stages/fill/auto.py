@@ -1,0 +1,456 @@
+"""``fill.auto``: per hole, the fill method that best re-fills known data next to the hole (cross-validation).
+
+No ground truth is needed.  For each hole the stage builds a few *pseudo-holes*: copies of the hole's own shape
+translated to the nearest places where the copy, its ring and as much again are fully known (the surface there is
+the local character of the scan; scaled down when no full-size copy fits), and a *band* problem: the hole grown by
+a quarter of its radius (1-6 cells of its ring), held out point by point.  Copies empty what the real hole
+empties: the copied cells, and the points of the cells around them that fall, translated back, where the real ring
+has no point nearby (the real rim cells are only partly covered; a grid-aligned copy would flatter grid methods).
+Every candidate fills every problem through its own ``fill`` (the same code that fills the real hole) on a copy of
+the height field without the held-out data; its error on a problem is the RMSE of its residuals at the held-out
+raw points, averaged per cell (that shrinks the sampling noise).  The candidate with the lowest quadratic mean of
+these errors over the problems fills the real hole; if it raises there, the next best does.  Holes of at most
+``tiny_cells`` cells take ``fill.biharmonic`` without any cross-validation (every method agrees on them; the
+choice costs more than it gains).
+
+With ``blend`` (off by default: on the fidelity suite's real DEM and disparity holes the blends it chose did
+worse than the single best candidate) the stage fills with a convex blend of the candidates instead when one cross-validates at
+least 3 % better than the best single candidate and no worse on any problem: the weights minimise the blend's
+held-out error (the residual of a convex blend is the blend of the residuals, so no extra fill is needed to find
+them); a blend of C¹ patches that each match the ring is C¹ and matches it too.
+
+The report carries the choice: ``params = {"method"`` (a stage name or ``"blend"``), ``"candidate"`` (the best, or
+the heaviest in a blend), ``"weights", "method_params", "cv_rmse"`` (per candidate), ``"cv_rmse_blend", "problems",
+"reason"}`` and ``extra["auto_cv"]`` with the per-problem errors.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+from scipy import ndimage
+
+from stages.base import Option
+from stages.types import Hole
+from stages.validate import OptionError, boolean, integer
+
+from .biharmonic import FillBiharmonic
+from .contract import FillStage
+
+__all__ = ["FillAuto", "CANDIDATES", "BlendSurface", "pseudo_hole"]
+
+_EIGHT = np.ones((3, 3), dtype=bool)
+
+#: candidate key -> (stage name, options)
+CANDIDATES = {
+    "biharmonic": ("fill.biharmonic", {}),
+    "rbf": ("fill.rbf_tension", {}),
+    "rbf_volume_auto": ("fill.rbf_tension", {"volume": "auto"}),
+    "powell_sabin": ("fill.powell_sabin", {}),
+}
+
+
+def _candidates(value, *, name):
+    if value == "auto":
+        return "auto"
+    if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)) or not value:
+        raise OptionError(f"option '{name}' must be \"auto\" or a non-empty list of {sorted(CANDIDATES)}, "
+                          f"got {value!r}")
+    out = []
+    for item in value:
+        if item not in CANDIDATES:
+            raise OptionError(f"option '{name}': unknown candidate {item!r} (choose from {sorted(CANDIDATES)})")
+        if item not in out:
+            out.append(item)
+    return out
+
+
+def _registered(stage_name):
+    from pipeline.registry import STAGES
+
+    return STAGES.get(stage_name)
+
+
+# --- pseudo-holes -----------------------------------------------------------------------------------------------
+
+_CELL_INDEX: dict = {}
+
+
+def _points_in_cells(field, flat_cells):
+    """Indices of the scan points lying in the given flat cells (sorted index of point_cell, cached per field)."""
+    key = id(field.point_cell)  # a masked copy of the field shares its point_cell
+    entry = _CELL_INDEX.get(key)
+    if entry is None or entry[0] is not field.point_cell:
+        order = np.argsort(field.point_cell, kind="stable")
+        _CELL_INDEX.clear()
+        entry = (field.point_cell, order, field.point_cell[order])
+        _CELL_INDEX[key] = entry
+    _, order, sorted_cells = entry
+    flat_cells = np.unique(np.asarray(flat_cells, dtype=np.int64))
+    lo = np.searchsorted(sorted_cells, flat_cells, side="left")
+    hi = np.searchsorted(sorted_cells, flat_cells, side="right")
+    n = hi - lo
+    if n.sum() == 0:
+        return np.zeros(0, dtype=np.int64)
+    idx = np.repeat(lo - np.cumsum(n) + n, n) + np.arange(n.sum())
+    return np.sort(order[idx])
+
+
+def pseudo_hole(field, tight, iy0, ix0, ring_width, hole_id=0):
+    """A :class:`Hole` whose cells are ``tight`` (bool (bh, bw)) placed with its corner at grid cell (iy0, ix0).
+
+    The cells may hold data (they are the held-out part); the ring is the known cells within ``ring_width``.
+    Returns (hole, held-out flat cell ids).
+    """
+    ny, nx = field.shape
+    bh, bw = tight.shape
+    rows = slice(max(iy0 - ring_width, 0), min(iy0 + bh + ring_width, ny))
+    cols = slice(max(ix0 - ring_width, 0), min(ix0 + bw + ring_width, nx))
+    mask = np.zeros((rows.stop - rows.start, cols.stop - cols.start), dtype=bool)
+    oy, ox = iy0 - rows.start, ix0 - cols.start
+    mask[oy:oy + bh, ox:ox + bw] = tight
+    known = field.known[rows, cols]
+    ring = ndimage.binary_dilation(mask, structure=_EIGHT, iterations=ring_width) & known & ~mask
+    rr, cc = np.nonzero(ring)
+    ring_flat = (rr + rows.start) * nx + (cc + cols.start)
+    hr, hc = np.nonzero(mask)
+    held_flat = (hr + rows.start) * nx + (hc + cols.start)
+    h = field.cell_size
+    xy = field.cell_centers(hr + rows.start, hc + cols.start)
+    hole = Hole(id=hole_id, window=(rows, cols), mask=mask, ring_mask=ring, cells=int(mask.sum()),
+                area=float(mask.sum() * h * h), centroid=xy.mean(axis=0),
+                bbox=np.array([xy[:, 0].min() - h / 2, xy[:, 0].max() + h / 2,
+                               xy[:, 1].min() - h / 2, xy[:, 1].max() + h / 2]),
+                ring_indices=_points_in_cells(field, ring_flat))
+    return hole, held_flat
+
+
+def _without(field, flat_cells):
+    """The height field with the held-out cells emptied (a candidate must not see the data it is tested on)."""
+    height = np.array(field.height, dtype=float)
+    count = np.array(field.count)
+    height.ravel()[flat_cells] = np.nan
+    count.ravel()[flat_cells] = 0
+    covered = None
+    if field.covered is not None:
+        covered = np.array(field.covered)
+        covered.ravel()[flat_cells] = False
+    return replace(field, height=height, count=count, covered=covered)
+
+
+def _ring_width(hole):
+    """The ring width the detect stage used for this hole (chessboard distance of its farthest ring cell)."""
+    if not hole.ring_mask.any():
+        return 3
+    d = ndimage.distance_transform_cdt(~hole.mask, metric="chessboard")
+    return int(max(1, d[hole.ring_mask].max()))
+
+
+def _placements(field, tight, ring_width, hole, folds):
+    """Up to ``folds`` corners (iy0, ix0) where ``tight`` and its ring lie on fully occupied cells, nearest the hole
+    first and not overlapping each other."""
+    occupied = field.count > 0
+    ny, nx = occupied.shape
+    # the copy, its ring and as much again all on occupied cells (a copy against the footprint's border would
+    # test the fill of a border hole, not of this one)
+    m = 2 * ring_width
+    foot = ndimage.binary_dilation(np.pad(tight, m), structure=_EIGHT, iterations=m)
+    fh, fw = foot.shape
+    if fh >= ny or fw >= nx:
+        return []
+    # number of empty cells under the footprint at each placement (valid part of the correlation)
+    from scipy.signal import fftconvolve  # here: scipy.signal imports scipy.stats (0.3 s) into every repair
+
+    empty = (~occupied).astype(float)
+    bad = fftconvolve(empty, foot[::-1, ::-1].astype(float), mode="valid")
+    ok = np.argwhere(bad < 0.5)  # (k, 2): footprint corner
+    if len(ok) == 0:
+        return []
+    rows, cols = hole.window
+    hr, hc = np.nonzero(hole.mask)
+    here = np.array([hr.min() + rows.start - m, hc.min() + cols.start - m], dtype=float)
+    dist = np.hypot(*(ok - here).T)
+    chosen = []
+    sep = 0.75 * max(fh, fw)
+    for k in np.argsort(dist, kind="stable"):
+        p = ok[k]
+        if all(np.hypot(*(p - q)) >= sep for q in chosen):
+            chosen.append(p)
+            if len(chosen) == folds:
+                break
+    return [(int(p[0]) + m, int(p[1]) + m) for p in chosen]
+
+
+def _faithful_copy(scan, field, hole, tight, iy0, ix0, rw, tree):
+    """A copy of the hole at corner (iy0, ix0) that empties what the real hole empties: every point of the copied
+    cells, and in the cells around them the points that fall, translated back, where the real hole's ring has no
+    point nearby (the real rim cells are only partly covered; a grid-aligned copy would flatter grid methods).
+    Returns (pseudo Hole, held-out point indices, masked field) or None."""
+    ny, nx = field.shape
+    rows, cols = hole.window
+    hr, hc = np.nonzero(hole.mask)
+    shift = np.array([ix0 - (hc.min() + cols.start), iy0 - (hr.min() + rows.start)], dtype=float) * field.cell_size
+    big = ndimage.binary_dilation(np.pad(tight, 1), structure=_EIGHT)
+    rr, cc = np.nonzero(big)
+    rr, cc = rr + iy0 - 1, cc + ix0 - 1
+    inside = (rr >= 0) & (rr < ny) & (cc >= 0) & (cc < nx)
+    flat = rr[inside] * nx + cc[inside]
+    tr, tc = np.nonzero(tight)
+    core = (tr + iy0) * nx + (tc + ix0)
+    idx = _points_in_cells(field, flat)
+    if len(idx) == 0:
+        return None
+    loc = field.frame.to_local(scan.points[idx])
+    dist, _ = tree.query(loc[:, :2] - shift)
+    held = np.isin(field.point_cell[idx], core) | (dist > 0.6 * field.spacing)
+    return _held_out(field, hole, idx, loc, held, rw, np.zeros(0, dtype=np.int64))
+
+
+def _held_out(field, hole, idx, loc, held, rw, extra_cells):
+    """Pseudo-hole from held-out points: ``idx`` (points of the cells concerned), ``loc`` their local coordinates,
+    ``held`` which of them are held out; cells left empty (plus ``extra_cells``, already empty) form the hole,
+    partly emptied cells keep the mean of their remaining points.  Returns (Hole, held-out indices, masked field)."""
+    ny, nx = field.shape
+    cell = field.point_cell[idx]
+    uc, inv = np.unique(cell, return_inverse=True)
+    n_all = np.bincount(inv)
+    n_held = np.bincount(inv, weights=held.astype(float)).astype(np.int64)
+    keep = ~held
+    z_keep = np.bincount(inv, weights=np.where(keep, loc[:, 2], 0.0))
+    height = np.array(field.height, dtype=float)
+    count = np.array(field.count)
+    full = n_held == n_all
+    part = (n_held > 0) & ~full
+    height.ravel()[uc[full]] = np.nan
+    count.ravel()[uc[full]] = 0
+    height.ravel()[uc[part]] = z_keep[part] / (n_all - n_held)[part]
+    count.ravel()[uc[part]] = (n_all - n_held)[part]
+    covered = None
+    if field.covered is not None:
+        covered = np.array(field.covered)
+        covered.ravel()[uc[full]] = False
+    masked = replace(field, height=height, count=count, covered=covered)
+    fy, fx = np.divmod(np.union1d(uc[full], extra_cells), nx)
+    if len(fy) == 0:
+        return None
+    y0, x0 = int(fy.min()), int(fx.min())
+    t = np.zeros((fy.max() - y0 + 1, fx.max() - x0 + 1), dtype=bool)
+    t[fy - y0, fx - x0] = True
+    ph, _ = pseudo_hole(masked, t, y0, x0, rw, hole_id=hole.id)
+    held_idx = idx[held]
+    ph = replace(ph, ring_indices=np.setdiff1d(ph.ring_indices, held_idx))
+    return ph, held_idx, masked
+
+
+def _problems(scan, field, hole, folds):
+    """Cross-validation problems: list of (pseudo Hole, held-out point indices, masked field, description)."""
+    from scipy.spatial import cKDTree
+
+    rw = _ring_width(hole)
+    hr, hc = np.nonzero(hole.mask)
+    tight = hole.mask[hr.min():hr.max() + 1, hc.min():hc.max() + 1]
+    out = []
+    ring_xy = field.frame.to_local(scan.points[hole.ring_indices])[:, :2]
+    tree = cKDTree(ring_xy) if len(ring_xy) else None
+    for scale in (1.0, 0.7, 0.5, 0.35):
+        t = tight if scale == 1.0 else ndimage.zoom(tight.astype(float), scale, order=0) > 0.5
+        if t.sum() < 4:
+            break
+        for iy0, ix0 in _placements(field, t, rw, hole, folds):
+            got = None
+            if scale == 1.0 and tree is not None:
+                got = _faithful_copy(scan, field, hole, t, iy0, ix0, rw, tree)
+            if got is None:
+                ph, held = pseudo_hole(field, t, iy0, ix0, rw, hole_id=hole.id)
+                got = (ph, _points_in_cells(field, held), _without(field, held))
+            out.append(got + (f"copy x{scale:g} at cell ({iy0}, {ix0})",))
+        if out:
+            break
+    # band problem (always): the real hole grown by a band of b cells of its ring, held out point by point (the
+    # band's far edge cuts cells as the real rim does); it tests each method on this hole's own surroundings
+    band = _band(scan, field, hole, rw)
+    if band is not None:
+        out.append(band + ("band of the ring",))
+    return out
+
+
+def _band(scan, field, hole, rw):
+    from scipy.spatial import cKDTree
+
+    # band width: a quarter of the hole's equivalent radius (1 to 6 cells): the held-out band's inner part lies as
+    # far from the remaining ring as a large hole's interior does
+    b = int(np.clip(round(0.25 * np.sqrt(hole.cells / np.pi)), 1, 6))
+    rows, cols = hole.window
+    ny, nx = field.shape
+    grown = ndimage.binary_dilation(np.pad(hole.mask, b + 1), structure=_EIGHT, iterations=b + 1)
+    rr, cc = np.nonzero(grown)
+    rr, cc = rr + rows.start - b - 1, cc + cols.start - b - 1
+    inside = (rr >= 0) & (rr < ny) & (cc >= 0) & (cc < nx)
+    idx = _points_in_cells(field, rr[inside] * nx + cc[inside])
+    if len(idx) == 0:
+        return None
+    loc = field.frame.to_local(scan.points[idx])
+    hr, hc = np.nonzero(hole.mask)
+    centres = field.cell_centers(hr + rows.start, hc + cols.start)
+    d, _ = cKDTree(centres).query(loc[:, :2])
+    held = d < (b + 0.5) * field.cell_size
+    if not held.any():
+        return None
+    return _held_out(field, hole, idx, loc, held, rw, (hr + rows.start) * nx + (hc + cols.start))
+
+
+def _scores(errors):
+    """Per candidate: the quadratic mean of its errors over the problems (the hardest problem, most like a large
+    hole, weighs most; a candidate that fails on one problem is not chosen); inf if it failed anywhere."""
+    out = {}
+    for key, errs in errors.items():
+        vals = np.array([e for e in errs if e is not None], dtype=float)
+        out[key] = float(np.sqrt(np.mean(vals * vals))) if len(vals) else float("inf")
+    return out
+
+
+class FillAuto(FillStage):
+    name = "fill.auto"
+    help = ("Per hole, the method that best re-fills held-out known data next to it (cross-validation on copies of "
+            "the hole's shape); candidates' errors in the report.")
+    options = (
+        Option("candidates", "auto", "auto (biharmonic, rbf, rbf_volume_auto, powell_sabin when registered) or a "
+               "list of those", _candidates),
+        Option("folds", 2, "pseudo-holes per hole (copies of its shape where the scan is known)",
+               lambda v, *, name: integer(v, name=name, min=1, max=6)),
+        Option("blend", False, "fill with the convex blend of candidates that cross-validates best, when it beats "
+               "the best single candidate by 3 % or more and loses on no problem",
+               lambda v, *, name: boolean(v, name=name)),
+        Option("tiny_cells", 12, "holes of at most this many cells take fill.biharmonic without cross-validation",
+               lambda v, *, name: integer(v, name=name, min=0)),
+    )
+
+    def _stages(self):
+        keys = list(CANDIDATES) if self["candidates"] == "auto" else list(self["candidates"])
+        out = {}
+        for key in keys:
+            stage_name, opts = CANDIDATES[key]
+            cls = _registered(stage_name)
+            if cls is not None:
+                out[key] = cls(**opts)
+        if not out:
+            out["biharmonic"] = FillBiharmonic()
+        return out
+
+    def fill(self, scan, field, hole):
+        stages = self._stages()
+        if hole.cells <= self["tiny_cells"] or len(stages) == 1:
+            key = "biharmonic" if "biharmonic" in stages else next(iter(stages))
+            patch = stages[key].fill(scan, field, hole)
+            reason = "tiny hole" if hole.cells <= self["tiny_cells"] else "one candidate"
+            return self._wrap(field, hole, patch, key, {}, [], reason, {})
+        problems = _problems(scan, field, hole, self["folds"])
+        errors = {key: [] for key in stages}
+        resid = {key: [] for key in stages}  # per problem: residuals per held-out cell
+        for ph, idx, masked, _ in problems:
+            if len(idx) == 0 or len(ph.ring_indices) < 3:
+                for key in stages:
+                    errors[key].append(None)
+                    resid[key].append(None)
+                continue
+            pts = field.frame.to_local(scan.points[idx])
+            # residuals averaged per held-out cell: the sampling noise shrinks, the fill's error does not
+            _, cell, n_cell = np.unique(field.point_cell[idx], return_inverse=True, return_counts=True)
+            for key, stage in stages.items():
+                try:
+                    p = stage.fill(scan, masked, ph)
+                    e = np.bincount(cell, weights=p.surface(pts[:, :2]) - pts[:, 2]) / n_cell
+                    r = float(np.sqrt(np.mean(e * e)))
+                    ok = np.isfinite(r)
+                except Exception:  # a candidate that fails on a problem loses it
+                    ok, r, e = False, float("inf"), None
+                errors[key].append(r if ok else float("inf"))
+                resid[key].append(e if ok else None)
+        scores = _scores(errors)
+        weights = _blend_weights(resid, scores) if self["blend"] else {}
+        order = sorted(stages, key=lambda k: (scores[k], list(stages).index(k)))
+        if len(weights) > 2:  # two candidates or more, plus "_cv"
+            try:
+                parts = {k: v for k, v in weights.items() if k != "_cv"}
+                patches = {k: stages[k].fill(scan, field, hole) for k in parts}
+                surface = BlendSurface([patches[k].surface for k in parts], list(parts.values()))
+                patch = self.make_patch(field, hole, surface)
+                return self._wrap(field, hole, patch, max(parts, key=parts.get), scores, problems,
+                                  "cross-validation", errors, weights=weights)
+            except Exception:  # a blended candidate failed on the real hole: the best single one
+                pass
+        last = None
+        for key in order:
+            try:
+                patch = stages[key].fill(scan, field, hole)
+                return self._wrap(field, hole, patch, key, scores, problems, "cross-validation", errors)
+            except Exception as err:  # next best
+                last = err
+        raise last
+
+    def _wrap(self, field, hole, patch, key, scores, problems, reason, errors, weights=None):
+        blend = weights is not None and len(weights) > 1
+        params = {"method": "blend" if blend else CANDIDATES[key][0], "candidate": key,
+                  "weights": {k: round(float(w), 4) for k, w in (weights or {key: 1.0}).items() if k != "_cv"},
+                  "method_params": {} if blend else dict(patch.params),
+                  "cv_rmse": {k: (None if not np.isfinite(v) else v) for k, v in scores.items()},
+                  "problems": [p[-1] for p in problems], "reason": reason}
+        if blend:
+            params["cv_rmse_blend"] = weights.get("_cv", None)
+        return self.make_patch(field, hole, patch.surface, mask=patch.mask, params=params, target=patch.target,
+                               achieved=patch.achieved, extra={**patch.extra, "auto_cv": errors})
+
+
+class BlendSurface:
+    """A convex combination of patch surfaces (C¹ if each is): ``surface(xy)`` and ``surface.gradient(xy)``."""
+
+    def __init__(self, surfaces, weights):
+        self.surfaces = list(surfaces)
+        self.weights = np.asarray(weights, dtype=float)
+
+    def __call__(self, xy):
+        return sum(w * s(xy) for w, s in zip(self.weights, self.surfaces))
+
+    def gradient(self, xy):
+        return sum(w * s.gradient(xy) for w, s in zip(self.weights, self.surfaces))
+
+
+def _blend_weights(resid, scores, *, min_weight=0.1):
+    """Convex weights minimising the blend's mean over the problems of its mean squared residual (the residual of
+    a convex blend is the blend of the residuals).  Candidates that failed anywhere are left out; weights below
+    ``min_weight`` are dropped and the rest renormalised.  Returns {} when no blend beats the best single
+    candidate by at least 3 % overall and on every problem."""
+    from scipy.optimize import minimize
+
+    keys = [k for k in resid if np.isfinite(scores[k]) and all(r is not None for r in resid[k])]
+    if len(keys) < 2:
+        return {}
+    n_prob = len(resid[keys[0]])
+    G = np.zeros((len(keys), len(keys)))
+    for j in range(n_prob):
+        E = np.stack([resid[k][j] for k in keys])  # (K, cells)
+        G += E @ E.T / E.shape[1]
+    G /= max(n_prob, 1)
+    K = len(keys)
+    res = minimize(lambda w: w @ G @ w, np.full(K, 1.0 / K), jac=lambda w: 2 * G @ w, method="SLSQP",
+                   bounds=[(0, 1)] * K, constraints=[{"type": "eq", "fun": lambda w: w.sum() - 1}])
+    w = np.clip(res.x, 0, None)
+    w[w < min_weight] = 0
+    if w.sum() <= 0:
+        return {}
+    w /= w.sum()
+    blended = float(np.sqrt(w @ G @ w))
+    best = float(np.sqrt(np.min(np.diag(G))))
+    if (w > 0).sum() < 2 or not blended < 0.97 * best:
+        return {}
+    # and it must not lose to the best single candidate on any problem (an average gain from one problem that
+    # the blend fits well is not enough: the problems must agree)
+    kb = int(np.argmin(np.diag(G)))
+    for j in range(n_prob):
+        E = np.stack([resid[k][j] for k in keys])
+        if np.mean((w @ E) ** 2) > np.mean(E[kb] ** 2):
+            return {}
+    out = {k: float(v) for k, v in zip(keys, w) if v > 0}
+    out["_cv"] = blended
+    return out

@@ -1,0 +1,158 @@
+"""End to end: fill, stitch, export, on synthetic scans with known surfaces and on the sample scans."""
+
+import json
+
+import numpy as np
+import pytest
+
+from pipeline import repair
+from stages.stitch import boundary_loops, edge_manifold, triangulate_cloud
+from tests.conftest import SAMPLES, dome, make_scan, sha256
+
+
+def in_hole_error(result, truth):
+    """RMSE of the new points against the true surface, and that relative to the true height range inside."""
+    pts = result.scan.points[result.scan.synthetic == 1]
+    z_true = truth(pts[:, 0], pts[:, 1])
+    rmse = float(np.sqrt(np.mean((pts[:, 2] - z_true) ** 2)))
+    return rmse, rmse / float(np.ptp(z_true))
+
+
+def test_dome_holes_filled_and_originals_untouched(dome_scan):
+    res = repair(dome_scan)
+    out = res.scan
+    n = dome_scan.n_points
+    assert np.array_equal(out.points[:n], dome_scan.points)  # bit for bit, in order
+    assert out.synthetic[:n].sum() == 0 and out.synthetic[n:].all()
+    assert res.report["points_added"] == len(out.points) - n > 0
+    assert [h["status"] for h in res.report["holes"]] == ["filled"] * 3
+    rmse, rel = in_hole_error(res, dome)
+    # measured 0.0072 absolute / 1.7 % of the in-hole height range on this scan (biharmonic on centre-corrected
+    # cell heights; the hole over the peak dominates: alone it scores 12 %, the biharmonic sags under a dome).
+    # 3 % leaves room for seeds without hiding a broken fill
+    assert rel < 0.03, (rmse, rel)
+
+
+def test_peak_inside_a_hole_is_not_clipped():
+    """scikit-image clips its inpainting to the known range; the padding trick must lift the top of a dome."""
+    scan = make_scan(dome, [(0.8, 0.8, 0.25)])
+    res = repair(scan)
+    new = res.scan.points[res.scan.synthetic == 1]
+    ring_max = scan.points[np.hypot(scan.points[:, 0] - 0.8, scan.points[:, 1] - 0.8) < 0.3, 2].max()
+    assert new[:, 2].max() > ring_max + 0.01
+
+
+def test_patch_meets_rim_without_a_step():
+    noise = 0.002
+    scan = make_scan(dome, [(0.8, 0.8, 0.2)], noise=noise)
+    res = repair(scan)
+    patch = res.patches[0]
+    # the patch's surface at the raw points of a thin band just outside the rim, against their heights
+    pts = scan.points
+    r = np.hypot(pts[:, 0] - 0.8, pts[:, 1] - 0.8)
+    band = res.field.frame.to_local(pts[(r > 0.2) & (r < 0.215)])
+    step = patch.surface(band[:, :2]) - band[:, 2]
+    # at the noise level, not a visible ledge (measured over 3 seeds: mean -5e-4, rms 1.9e-3..2.1e-3 for
+    # noise 2e-3; the rms is the noise itself)
+    assert abs(np.mean(step)) < noise
+    assert np.sqrt(np.mean(step**2)) < 2 * noise
+
+
+def test_mesh_of_a_cloud_is_clean_and_closes_each_filled_hole(dome_scan):
+    res = repair(dome_scan)
+    faces = res.scan.faces
+    assert edge_manifold(faces)
+    local = res.field.frame.to_local(res.scan.points)
+    p = local[faces][:, :, :2]
+    cross = (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 1, 1] - p[:, 0, 1]) * (p[:, 2, 0] - p[:, 0, 0])
+    assert (cross > 0).all()  # no flipped triangle in the height-field projection
+    assert np.unique(faces).size == len(res.scan.points)  # every point, original and new, is a vertex
+    before = triangulate_cloud(local[: dome_scan.n_points, :2], max_edge=2.0 * res.field.cell_size)
+    loops_before, loops_after = len(boundary_loops(before)), len(boundary_loops(faces))
+    assert loops_before == 4  # the outer border and three holes
+    assert loops_after == loops_before - 3  # the outer border stays open
+
+
+def test_mesh_input_keeps_its_faces(tmp_path):
+    """A triangulated scan with a hole cut out: the repaired mesh keeps every original face, and the new faces
+    join the rim edge to edge (the hole's boundary loop disappears, the mesh stays edge-manifold)."""
+    from scipy.spatial import Delaunay
+
+    from stages.load import read_scan, write_mesh
+
+    scan = make_scan(dome, [], n=90, spacing=0.02)
+    xy = scan.points[:, :2]
+    tri = Delaunay(xy).simplices
+    centre = xy[tri].mean(axis=1)
+    tri = tri[np.hypot(centre[:, 0] - 0.9, centre[:, 1] - 0.9) > 0.25]
+    used = np.unique(tri)
+    remap = np.full(len(xy), -1)
+    remap[used] = np.arange(len(used))
+    path = write_mesh(tmp_path / "holed.ply", scan.points[used], remap[tri])
+    mesh = read_scan(path)
+    assert mesh.is_mesh
+    loops_before = len(boundary_loops(mesh.faces))
+    res = repair(mesh)
+    out = res.scan
+    assert np.array_equal(out.faces[: len(mesh.faces)], mesh.faces)
+    assert np.array_equal(out.points[: mesh.n_points], mesh.points)
+    assert res.report["points_added"] > 0
+    assert edge_manifold(out.faces)
+    assert len(boundary_loops(out.faces)) == loops_before - 1
+    assert np.unique(out.faces).size == len(out.points)
+
+
+def test_outputs_read_back_by_open3d_and_pymeshlab(tmp_path):
+    import open3d as o3d
+    import pymeshlab
+
+    src = SAMPLES / "sinusoid.laz"
+    before = sha256(src)
+    res = repair(src, outdir=tmp_path, settings={"export.formats": ["ply", "obj", "stl", "glb"]})
+    assert sha256(src) == before
+    names = {p.name for p in res.outputs}
+    assert {"sinusoid.mesh.ply", "sinusoid.points.ply", "sinusoid.points.laz", "sinusoid.report.json",
+            "sinusoid.preview.png"} <= names
+    for fmt in ("ply", "obj", "stl", "glb"):
+        m = o3d.io.read_triangle_mesh(str(tmp_path / f"sinusoid.mesh.{fmt}"))
+        assert len(m.triangles) == len(res.scan.faces)
+        ms = pymeshlab.MeshSet()
+        ms.load_new_mesh(str(tmp_path / f"sinusoid.mesh.{fmt}"))
+        assert ms.current_mesh().face_number() == len(res.scan.faces)
+    from stages.load import read_scan
+
+    pts = read_scan(tmp_path / "sinusoid.points.ply")
+    assert np.array_equal(pts.points, res.scan.points) and np.array_equal(pts.synthetic, res.scan.synthetic)
+    las = read_scan(tmp_path / "sinusoid.points.laz")
+    assert len(las.points) == len(res.scan.points) and las.synthetic.sum() == res.report["points_added"]
+    report = json.loads((tmp_path / "sinusoid.report.json").read_text())
+    for key in ("input", "version", "config", "points_in", "points_added", "timings", "holes"):
+        assert key in report
+    for hole in report["holes"]:
+        assert set(hole) >= {"id", "cells", "area", "centroid", "method", "status", "reason", "params", "target",
+                             "achieved", "seconds"}
+        assert set(hole["achieved"]) >= {"volume", "area"}
+    assert {p.stat().st_mode & 0o777 for p in tmp_path.iterdir()} <= {0o644, 0o664, 0o666}
+
+
+@pytest.mark.parametrize("name", ["franke_mm.ply", "face000.ply", "motorcycle_disp.ply", "nielson_georef.las"])
+def test_sample_scans_repair(name):
+    src = SAMPLES / name
+    res = repair(src)
+    assert res.report["holes"], name
+    statuses = {h["status"] for h in res.report["holes"]}
+    assert statuses <= {"filled", "skipped"}
+    assert np.isfinite(res.scan.points).all()
+    assert edge_manifold(res.scan.faces)
+
+
+def test_georeferenced_scan_fills_like_the_unshifted_one():
+    base = make_scan(dome, [(0.8, 0.8, 0.2)])
+    from stages.types import Scan
+
+    shifted = Scan(points=base.points + [6.5e5, 4.2e6, 300.0])
+    a, b = repair(base), repair(shifted)
+    za = a.scan.points[a.scan.synthetic == 1]
+    zb = b.scan.points[b.scan.synthetic == 1] - [6.5e5, 4.2e6, 300.0]
+    assert len(za) == len(zb)
+    assert np.allclose(za, zb, atol=1e-6)
