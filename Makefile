@@ -35,10 +35,12 @@ install: $(STAMP)
 
 SAMPLES := $(wildcard sample_scans/*.ply sample_scans/*.las sample_scans/*.laz)
 
+DEMO_OUT ?= out
+
 demo: $(STAMP)
 	$(PY) sample_scans/make_samples.py --check
-	$(VENV)/bin/scanmend batch sample_scans -o out --overwrite
-	@echo "repaired $(words $(SAMPLES)) sample scans into out/ (meshes, points, reports, previews); open out/index.html"
+	$(VENV)/bin/scanmend batch sample_scans -o $(DEMO_OUT) --overwrite
+	@echo "repaired $(words $(SAMPLES)) sample scans into $(DEMO_OUT)/ (meshes, points, reports, previews); open $(DEMO_OUT)/index.html"
 
 test: $(STAMP) test-deps
 	$(PY) -m pytest -q

@@ -2,11 +2,15 @@
 
 Targets: < 100 ms on T⁹ and < 1 s on T²⁵ (space build + fit + fill; the area quadrature is timed separately); constrained
 solves (area / curvature, Secs. 4-5): < 5 s each for T⁹ at k = 7 and T²²; the pipeline stage: a few seconds per hole.
-Run:  .venv/bin/python benchmarks/bench_ps.py      (appends a section to benchmarks/results/ps.md; fixed seed)
+Also the constrained fill of larger holes (``fill_hole_ps`` with ``area = "auto"``, IPOPT and Newton) at knot counts
+around the stage's limit ``CONSTRAINED_KNOTS`` (``stages/fill/powell_sabin/fit.py``): the figures behind it.
+Run:  .venv/bin/python benchmarks/bench_ps.py [--radii 0.265,0.335,0.4,0.41]
+      (rewrites its section of benchmarks/results/ps.md, from the marker on; fixed seeds)
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import platform
 import sys
@@ -17,7 +21,8 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from stages.fill.powell_sabin import fit_powell_sabin  # noqa: E402
+from stages.fill.powell_sabin import fit as ps_fit  # noqa: E402
+from stages.fill.powell_sabin import fill_hole_ps, fit_powell_sabin  # noqa: E402
 from stages.fill.powell_sabin.spline import PSSpace  # noqa: E402
 from stages.fill.regions import Ellipse  # noqa: E402
 from results_md import write_from_marker  # noqa: E402
@@ -79,7 +84,6 @@ def constrained_section(repeat=3):
                          len(r.candidates), f"{r.iterations} / {its}", r.formulation, ach, r.E_r))
             print(rows[-1])
     # pipeline stage on the dome scan of tests/stages/fill/powell_sabin/test_stage.py
-    sys.path.insert(0, os.path.join(ROOT, "tests"))
     from tests.conftest import dome, make_scan  # noqa: E402
     from pipeline.runner import repair  # noqa: E402
     from stages.fill.powell_sabin import FillPowellSabin  # noqa: E402
@@ -144,7 +148,75 @@ BEFORE = ("Before (IPOPT through casadi's own AD Hessian of MX expressions over 
           "against 0.12–0.20 s for newton; T²² curvature 3.4 s against 0.06 s.")
 
 
+# dome holes (tests/conftest.py's dome scan, one disc hole over the peak at (0.8, 0.8)) whose H* has about 330, 480,
+# 670 and 760 knots at the data-driven m: two well under the limit, one just under it, one past it
+RADII = (0.265, 0.335, 0.40, 0.41)
+
+
+def knots_section(radii=RADII):
+    """Seconds of ``fill_hole_ps(..., area="auto")`` with IPOPT and with Newton at several knot counts of H* around
+    ``CONSTRAINED_KNOTS`` (the limit is lifted for the run, so holes past it are timed too)."""
+    from tests.conftest import dome, make_scan
+    from pipeline.runner import inspect, resolve_pipeline
+    from stages.fill.contract import hole_region, ring_points
+
+    limit = ps_fit.CONSTRAINED_KNOTS
+    pipe = resolve_pipeline(None)
+    rows = []
+    load0 = os.getloadavg()
+    for r in radii:
+        found = inspect(make_scan(dome, [(0.8, 0.8, r)]), pipe)
+        hole = max(found.holes, key=lambda h: h.cells)
+        ring = ring_points(found.scan, found.field, hole)
+        region = hole_region(found.field, hole)
+        _, info = fill_hole_ps(ring[:, :2], ring[:, 2], region)  # C¹ fill: m, n and the limit's knot estimate
+        p = info["params"]
+        knots = float(np.sum(region.quadrature()[1])) / p["h"] ** 2  # the estimate fill_hole_ps compares
+        for solver in ("ipopt", "newton"):
+            ps_fit.CONSTRAINED_KNOTS = 10 ** 9
+            try:
+                t, c = time.perf_counter(), time.process_time()
+                _, ci = fill_hole_ps(ring[:, :2], ring[:, 2], region, area="auto", solver=solver)
+                wall, cpu = time.perf_counter() - t, time.process_time() - c
+            finally:
+                ps_fit.CONSTRAINED_KNOTS = limit
+            cp = ci["params"]
+            rows.append((r, hole.cells, p["m"], p["n_unknowns"], knots, solver, wall, cpu, cp["formulation"],
+                         cp["iterations"], cp["E_r"], ci["achieved"]["area_hstar"], ci["target"]["area_hstar"]))
+            print(f"r = {r}: {hole.cells} cells, m = {p['m']}, n = {p['n_unknowns']}, ~{knots:.0f} knots, "
+                  f"{solver}: {wall:.1f} s (CPU {cpu:.1f} s), {cp['formulation']}, E_r {cp['E_r']:.6g}", flush=True)
+    load1 = os.getloadavg()
+    lines = ["", "## Constrained fills of larger holes: the knot limit (`benchmarks/bench_ps.py`)", "",
+             f"`fill_hole_ps(..., area=\"auto\")` (the `fill.powell_sabin` stage's call with `area = auto`) on dome "
+             "holes of growing radius (`tests/conftest.py`'s dome scan, 160² jittered points, one disc hole over the "
+             "peak), the data-driven m, once per solver (wall and process CPU).  `knots` is the estimate the stage "
+             f"compares with its limit `CONSTRAINED_KNOTS = {limit}` (hole area / h², h = the macro square side); "
+             "n = 3 × the interior knots of H*.  The limit is lifted for this run, so a hole past it is timed too "
+             "(the stage refuses it and falls back to fill.biharmonic).  Load average (1/5/15 min) before: "
+             f"{load0[0]:.2f} / {load0[1]:.2f} / {load0[2]:.2f}, after: {load1[0]:.2f} / {load1[1]:.2f} / "
+             f"{load1[2]:.2f} on {os.cpu_count()} cores (other jobs share the machine: read the wall times with "
+             "the load).", "",
+             "| hole r | cells | m | n | knots | within the limit | solver | wall | CPU | winner | iterations | E_r | "
+             "A(σ) / A target |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for (r, cells, m, n, knots, solver, wall, cpu, form, its, er, ach, tgt) in rows:
+        lines.append(f"| {r:g} | {cells} | {m} | {n} | {knots:.0f} | {'yes' if knots <= limit else 'no'} | {solver} | "
+                     f"{wall:.1f} s | {cpu:.1f} s | {form} | {its} | {er:.6g} | {ach:.4g} / {tgt:.4g} |")
+    within = [row for row in rows if row[4] <= limit]
+    if within:
+        big = max(within, key=lambda row: row[4])
+        per = {row[5]: row[6] for row in within if row[4] == big[4]}
+        lines += ["", f"The largest hole within the limit ({big[4]:.0f} knots, n = {big[3]}) took "
+                  + " and ".join(f"{per[s]:.1f} s with {s}" for s in ("ipopt", "newton") if s in per)
+                  + " on this run."]
+    return lines
+
+
 def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--radii", default=",".join(f"{r:g}" for r in RADII),
+                    help="dome hole radii of the knot-limit section (comma-separated)")
+    args = ap.parse_args()
     rng = np.random.default_rng(20240611)
     P = rng.random((10_000, 2))
     z = franke(P)
@@ -177,8 +249,9 @@ def main():
               "`fit + fill` reuses the element matrices cached on S by earlier runs; `total` = the public call with `m=` "
               "on a fresh space each time (build + element matrices + fit + fill), the honest end-to-end figure.", ""]
     lines += constrained_section()
+    lines += knots_section(tuple(float(r) for r in args.radii.split(",") if r))
     write_from_marker(OUT, lines, MARK)
-    print(f"appended to {OUT}")
+    print(f"wrote its section of {OUT}")
 
 
 if __name__ == "__main__":

@@ -6,7 +6,9 @@ for configs, TOML text; the code under test must raise only ``ScanReadError`` (l
 ``--hang`` seconds (a watchdog dumps every thread's stack and exits 3 if one never returns).
 
 Run: ``.venv/bin/python benchmarks/fuzz.py [--seconds 60] [--targets ply,ply_ascii,las,laz,xyz,toml]``.
-Exit code 0 when nothing was found, 1 otherwise (findings printed, each with a reproducer).
+Exit code 0 when nothing was found, 1 otherwise (findings printed, each with a reproducer).  Writes the fuzzing
+section of ``benchmarks/results/robustness.md`` (from its marker on; ``bench_robustness.py`` writes what stands
+before it); ``--no-write`` only prints.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import numpy as np  # noqa: E402
 from hypothesis import HealthCheck, given, seed, settings  # noqa: E402
@@ -30,6 +33,56 @@ from hypothesis import strategies as st  # noqa: E402
 
 from pipeline.config import ConfigError, build_pipeline, load_config, parse_setting  # noqa: E402
 from stages.load import ScanReadError, read_scan, write_las_points, write_points_ply  # noqa: E402
+from results_md import write_from_marker  # noqa: E402
+
+OUT = ROOT / "benchmarks" / "results" / "robustness.md"
+MARK = "<!-- fuzz -->"  # the fuzzing section of robustness.md starts here (bench_robustness.py writes the rest)
+
+# the bugs the fuzzer found while the loaders were written (2026-12-12), each fixed and now a file of the corpus
+# (tests/data/bad/, tests/data/make_bad_corpus.py): a record, not re-measured by a run
+FIXED = [
+    ("ASCII PLY mesh with a face list of 0 indices (or a row with a token missing, which shifts every later value)",
+     "**segfault** in open3d (RPly): the process died",
+     "`corrupt PLY: face 0 has 0 vertex indices (at least 3 are needed)`"),
+    ("ASCII PLY cloud with a row of 2 or 4 values",
+     "silently read shifted: garbage points, one of them uninitialised memory",
+     "`corrupt PLY: vertex 1 has 2 values, the header declares 3`"),
+    ("PLY header with non-ASCII bytes in a property name",
+     "`UnicodeDecodeError` from open3d's tensor reader (internal error)",
+     "`bad PLY header (non-ASCII bytes in '...')`"),
+    ("LAS header declaring 4 billion VLRs", "**hang**: laspy loops over them past the end of the file",
+     "`corrupt LAS header: 4294967280 VLRs and point data at byte 227 do not fit a 5827-byte file`"),
+    ("LAZ chunk table declaring 4 billion chunks", "**process abort**: Rust out-of-memory in lazrs",
+     "`corrupt LAZ: chunk table of 4026531840 chunks for 200 points`"),
+    ("LAZ with a wrong record length",
+     "Rust panic (`PanicException`, a BaseException) with a backtrace on stderr",
+     "`not a readable LAZ file (decoder panic: capacity overflow)`, stderr silenced"),
+    ("config with `type = [1]` or `type = {a = 1}`", "`internal error: TypeError: unhashable type` (exit 1)",
+     "`'type' must be a string, got [1]` (exit 2)"),
+]
+
+
+def markdown(rows, findings, args, when, load):
+    L = [MARK, "", f"## Fuzzing: `benchmarks/fuzz.py --seconds {args.seconds:g}`", "",
+         "The fuzzer is hypothesis-driven. It mutates valid PLY (binary, and ASCII with faces), LAS, LAZ and XYZ seeds "
+         "with byte flips, cuts, inserts, deletes and numbers or PLY keywords spliced into the header. For configs it "
+         "mutates TOML text and also generates well-formed `[[stage]]` tables whose values are anything TOML can "
+         "express (grammar-based), plus `--set` strings. A run may raise only `ScanReadError` or `ConfigError`, and "
+         f"an example is a finding if it takes more than {args.hang:g} s. A watchdog dumps the stacks and exits if a C "
+         "reader never returns.", "",
+         f"Run on {when}, {args.seconds:g} s per target (`toml` is three: mutated TOML, generated tables and `--set` "
+         f"strings), load average {load[0]:.2f} before, {load[1]:.2f} after:", "",
+         "| target | examples | seconds |", "|---|---|---|"]
+    for name, n, secs in rows:
+        L.append(f"| {name} | {n:,} | {secs:.0f} |")
+    L += ["", f"**{len(findings)} finding{'s' * (len(findings) != 1)}.**"]
+    for name, example, text in findings:
+        L.append(f"- {name}: `{text.strip().splitlines()[-1][:200]}` (example {example!r:.120})")
+    L += ["", "### Findings fixed along the way (historical: the fuzz runs of 2026-12-12, not re-run)", "",
+          "Each is now a file in the corpus, `tests/data/bad/`, read by the tests:", "",
+          "| input | before | now |", "|---|---|---|"]
+    L += [f"| {a} | {b} | {c} |" for a, b, c in FIXED]
+    return L
 
 NUMBERS = [b"0", b"1", b"2", b"-1", b"3", b"255", b"65535", b"4294967295", b"18446744073709551616",
            b"99999999999", b"nan", b"inf", b"1e308", b"-0", b"0x10", b" "]
@@ -233,7 +286,11 @@ def main():
     ap.add_argument("--seconds", type=float, default=60.0, help="per target")
     ap.add_argument("--hang", type=float, default=5.0, help="an example slower than this is a finding")
     ap.add_argument("--targets", default="ply,ply_ascii,las,laz,xyz,toml")
+    ap.add_argument("--no-write", action="store_true", help=f"print only, leave {OUT.name} alone")
+    ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args()
+    when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    load0 = os.getloadavg()[0]
     faulthandler.enable()
     seeds = _seeds()
     tmpdir = Path(tempfile.mkdtemp(prefix="scanmend-fuzz-"))
@@ -279,6 +336,9 @@ def main():
     for name, example, text in findings:
         print(f"\n=== finding in {name}: example {example!r:.400}\n{text}")
     print(f"\n{len(findings)} finding(s)")
+    if not args.no_write:
+        write_from_marker(str(args.out), markdown(rows, findings, args, when, (load0, os.getloadavg()[0])), MARK)
+        print(f"wrote the fuzzing section of {args.out}")
     return 1 if findings else 0
 
 

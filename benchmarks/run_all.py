@@ -1,4 +1,6 @@
-"""Run every benchmark in turn (``make bench``); each prints its own table and most write benchmarks/results/.
+"""Run every benchmark in turn (``make bench``); each prints its own table, and together they rewrite every file of
+benchmarks/results/ (``tests/benchmarks/test_results_have_writers.py`` checks that each file, and each of its
+sections and tables, has a writer here).
 
 Long: about 20-30 minutes on the 2-core machine. ``--only NAME[,NAME]`` runs a subset, e.g. ``--only repair,rbf``.
 """
@@ -23,7 +25,11 @@ BENCHMARKS = {
     "batch": ["bench_batch.py"],
     "robustness": ["bench_robustness.py"],
     "fidelity": ["fidelity.py"],
-    "fuzz": ["fuzz.py", "--seconds", "30"],
+    "centre_heights": ["centre_heights.py"],
+    "io": ["bench_io.py"],
+    "fuzz": ["fuzz.py", "--seconds", "30"],  # after robustness: it writes the fuzzing section of robustness.md
+    "demo": ["bench_demo.py"],
+    "detect": ["bench_detect.py"],
 }
 
 

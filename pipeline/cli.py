@@ -127,10 +127,16 @@ def inspect_cmd(scan, config, as_json, png):
     if as_json:
         click.echo(json.dumps({"input": str(scan), "points": found.scan.n_points, "cell_size": f.cell_size,
                                "grid": list(f.shape), "spacing": f.spacing, "normal": f.frame.normal.tolist(),
-                               "folded_fraction": f.folded_fraction, "holes": rows}, indent=2))
+                               "folded_fraction": f.folded_fraction, "detection": found.detection,
+                               "holes": rows}, indent=2))
         return
     click.echo(f"{scan}: {found.scan.n_points} points, grid {f.shape[0]}x{f.shape[1]} cells of "
                f"{f.cell_size:.4g}, {len(rows)} hole(s)")
+    d = found.detection
+    if d.get("gaps") == "sampling":  # the cell rule has no parameter but the cell size, shown above
+        click.echo(f"  detection: local spacing {d['local_spacing_median']:.4g} (median), threshold "
+                   f"{d['threshold_median']:.4g} from the scan, {d['false_rate']:g} false holes per point"
+                   + (f", {d['below_cell']} hole(s) smaller than a cell not filled" if d["below_cell"] else ""))
     if rows:
         click.echo(f"{'id':>4} {'cells':>7} {'area':>11}  {'centroid (x, y, z)':<38} bbox min .. max")
         for r in rows:

@@ -108,6 +108,9 @@ def build_pipeline(stage_tables: list[dict], *, source: str = "<config>", method
         stage, _, opt = key.partition(".")
         if not opt:
             raise ConfigError(f"setting '{key}': expected STAGE.KEY=VALUE")
+        if opt == "type":  # a stage is chosen by its table in a config (or --method), not replaced by a setting
+            raise ConfigError(f"setting '{key}': a stage's type cannot be set (use a config file, or --method for "
+                              "the fill)")
         match = [k for k, t in tables.items() if stage in (k, t["type"])]
         if not match:
             names = [t["type"] for t in tables.values()] + list(tables)

@@ -25,6 +25,7 @@ class InspectResult:
     holes: list[Hole]
     warnings: list[str]
     timings: dict
+    detection: dict = dc_field(default_factory=dict)  # the parameters detect used (local spacing, threshold)
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,13 +90,14 @@ def inspect(scan_or_path, pipeline: Pipeline, *, progress: Callable[[str], None]
     field = pipeline["project"].run(scan)
     timings["project"] = time.perf_counter() - t
     t = time.perf_counter()
-    holes = pipeline["detect"].run(scan, field)
+    holes, detection = pipeline["detect"].detect(scan, field)
     timings["detect"] = time.perf_counter() - t
-    warnings = []
+    warnings = [f"{scan.label}: {w}" for w in scan.warnings]
     if field.folded_fraction > FOLDED_WARN:
         warnings.append(f"{scan.label}: not 2.5D over the chosen frame: {100 * field.folded_fraction:.1f}% of "
                         "cells hold several surfaces (a closed or overhanging object); fills may be wrong there")
-    return InspectResult(scan=scan, field=field, holes=holes, warnings=warnings, timings=timings)
+    return InspectResult(scan=scan, field=field, holes=holes, warnings=warnings, timings=timings,
+                         detection=_plain(detection))
 
 
 def hole_summary(hole: Hole, field: HeightField, scan: Scan) -> dict:
@@ -178,6 +180,7 @@ def repair(scan_or_path, config=None, *, method=None, settings=None, outdir=None
         "frame": {"normal": field.frame.normal.tolist(), "origin": field.frame.origin.tolist(),
                   "cell_size": field.cell_size, "grid": list(field.shape), "spacing": field.spacing,
                   "folded_fraction": field.folded_fraction},
+        "detection": found.detection,
         "timings": timings,
         "holes": hole_reports,
         "warnings": found.warnings,

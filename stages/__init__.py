@@ -10,7 +10,7 @@ Data flow (types in :mod:`stages.types`)::
   declared options) and the option checks, shared by all;
 * :mod:`stages.load` -- the ``load`` stage and scan I/O, one module per format family, atomic writes;
 * :mod:`stages.project` -- fit a frame, bin the scan into a height field;
-* :mod:`stages.detect` -- holes as connected empty regions inside the footprint;
+* :mod:`stages.detect` -- holes: empty regions inside the footprint that the local sampling does not explain;
 * :mod:`stages.fill` -- the fill contract and the ``fill.*`` methods;
 * :mod:`stages.stitch` -- new points at the scan's density, meshed into the scan;
 * :mod:`stages.export` -- the ``export`` stage and the previews.

@@ -41,6 +41,8 @@ class Scan:
     las : dict or None
         What a LAS/LAZ writer needs to round-trip the file (header scales/offsets, point format, the original
         integer records), kept by the loader.
+    warnings : tuple of str
+        What the loader could not keep (e.g. an attribute a reader dropped), one line each; the report lists them.
     """
 
     points: np.ndarray
@@ -52,6 +54,7 @@ class Scan:
     format: str = ""
     synthetic: np.ndarray | None = None
     las: dict | None = None
+    warnings: tuple = ()
 
     def __post_init__(self):
         for name in ("points", "colors", "normals", "intensity", "faces", "synthetic"):

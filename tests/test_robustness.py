@@ -91,16 +91,18 @@ def test_bad_scan_cli_one_line_and_no_output(corpus, name, tmp_path):
     assert sha256(path) == before
 
 
-def test_directory_and_unreadable_file(tmp_path):
+def test_directory_and_unreadable_file(tmp_path, monkeypatch):
     made = make_runtime_only(tmp_path / "in")
     d, cause = made["directory"]
     assert one_line_error(run("inspect", d), 1) == f"scanmend: error: {d}: {cause}"
     line = one_line_error(run("repair", d, "-o", tmp_path / "out", "-q"), 1)
     assert line == f"scanmend: error: {d}: {cause}"
     assert_nothing_written(tmp_path / "out")
-    if os.geteuid() == 0:
-        pytest.skip("running as root: a file without read permission is still readable")
     u, cause = made["unreadable"]
+    if os.geteuid() == 0:  # root reads a chmod 000 file: its open call is refused as a normal user's is
+        from tests.stages.load.test_formats import deny_open
+
+        deny_open(monkeypatch, u)
     assert one_line_error(run("inspect", u), 1) == f"scanmend: error: {u}: {cause}"
     assert one_line_error(run("repair", u, "-o", tmp_path / "out", "-q"), 1) == f"scanmend: error: {u}: {cause}"
     assert_nothing_written(tmp_path / "out")
@@ -182,9 +184,12 @@ def statuses(res):
     return [h["status"] for h in res.report["holes"]]
 
 
-def truth_error(res, offset=(0.0, 0.0, 0.0)):
+def truth_error(res, offset=(0.0, 0.0, 0.0), truth=dome):
+    """RMSE of the new points against the true surface. The bounds below are ones that a flat fill at the ring's
+    mean and the ring's least-squares plane fail, and a ring quadric too unless noted, each placed at the same new
+    points' local xy (check_repair's height range is FillStage's own clip, which a flat fill passes)."""
     new = res.scan.points[res.scan.synthetic == 1] - np.asarray(offset)
-    return float(np.sqrt(np.mean((new[:, 2] - dome(new[:, 0], new[:, 1])) ** 2)))
+    return float(np.sqrt(np.mean((new[:, 2] - truth(new[:, 0], new[:, 1])) ** 2)))
 
 
 def test_flat_plane_without_holes():
@@ -201,6 +206,7 @@ def test_duplicated_points_still_get_a_cell_size():
     single = pipeline.repair(hard_scan("unshifted"))
     assert res.field.cell_size == pytest.approx(single.field.cell_size)
     assert statuses(res) == ["filled"]
+    assert truth_error(res) < 0.004  # measured: fill.auto (rbf) 0.00022; quadric 0.0102, plane 0.0925, flat 0.0926
     check_repair(scan, res)
 
 
@@ -211,13 +217,19 @@ def test_georeferenced_scan_fills_as_accurately_as_unshifted():
     assert statuses(r_geo) == statuses(r_base) == ["filled"]
     e_geo, e_base = truth_error(r_geo, offset), truth_error(r_base)
     # the same accuracy: an offset of 1e7 costs at most float64 rounding of the coordinates (~2e-9 here)
-    assert e_base < 0.03 and abs(e_geo - e_base) < 1e-6, (e_geo, e_base)
+    # measured e_base: fill.auto (rbf) 0.00022; ring quadric 0.0102, ring plane 0.0923, flat 0.0924
+    assert e_base < 0.004 and abs(e_geo - e_base) < 1e-6, (e_geo, e_base)
     check_repair(geo, r_geo)
 
 
 def test_closed_object_holes_are_skipped_as_not_2_5d():
     scan = hard_scan("sphere")
-    res = pipeline.repair(scan)
+    # a random cloud of a sphere: by its sampling it has no hole in the projection (the cut cap lies over the far
+    # sheet), and nothing is added; by the cell rule its chance gaps are holes, each skipped as not 2.5D
+    plain = pipeline.repair(scan)
+    assert plain.report["detection"]["gaps"] == "sampling" and plain.report["holes"] == []
+    assert any("not 2.5D" in w for w in plain.report["warnings"]) and plain.report["points_added"] == 0
+    res = pipeline.repair(scan, settings={"detect.gaps": "cells"})
     assert any("not 2.5D" in w for w in res.report["warnings"])
     skipped = [h for h in res.report["holes"] if h["status"] == "skipped"]
     assert len(skipped) > 0.5 * len(res.report["holes"])
@@ -225,15 +237,19 @@ def test_closed_object_holes_are_skipped_as_not_2_5d():
     check_repair(scan, res)
     assert res.report["points_added"] < 0.05 * scan.n_points
     # the holes still filled lie where the surface is locally one sheet (near the silhouette, steep): bounded,
-    # not exact (measured max distance from the centre 1.37 for a radius of 1)
-    assert np.linalg.norm(res.scan.points[scan.n_points:], axis=1).max() < 1.5
+    # not exact (measured max distance from the centre 1.37 for a radius of 1; the crude fills stay inside, 0.91)
+    r = np.linalg.norm(res.scan.points[scan.n_points:], axis=1)
+    assert r.max() < 1.5
+    # and nearer the sphere than crude fills: rms of |p| - 1 measured 0.191; quadric 0.241, plane 0.245, flat 0.247
+    assert np.sqrt(np.mean((r - 1) ** 2)) < 0.22
 
 
 def test_hole_near_the_footprint_border_is_filled():
     scan = hard_scan("hole_near_border")
     res = pipeline.repair(scan)
     assert statuses(res) == ["filled"]
-    assert truth_error(res) < 0.03
+    # measured: fill.auto (rbf) 0.00025, biharmonic 0.0030; ring quadric 0.0077, ring plane 0.0125, flat 0.066
+    assert truth_error(res) < 0.004
     check_repair(scan, res)
 
 
@@ -252,6 +268,9 @@ def test_hole_over_90_percent_of_the_footprint():
     lo, hi = scan.points[:, :2].min(axis=0), scan.points[:, :2].max(axis=0)
     assert hole["area"] > 0.85 * np.prod(hi - lo)
     assert hole["status"] == "filled"
+    # the dome's peak lies deep in the hole, far from any data: no fill finds it, but the fill must beat the crude
+    # ones (measured: fill.auto (biharmonic) 0.1456; ring quadric 0.1581, ring plane = flat 0.1913)
+    assert truth_error(res) < 0.152
     check_repair(scan, res)
     capped = pipeline.repair(scan, detect__max_area=1.0)
     (hole,) = capped.report["holes"]
@@ -264,6 +283,8 @@ def test_one_cell_holes():
     res = pipeline.repair(scan, settings={f"project.{k}": v for k, v in ONE_CELL_GRID.items()})
     assert len(res.holes) >= 45 and {h.cells for h in res.holes} == {1}  # 48 of the 49 cut (grid follows the median)
     assert set(statuses(res)) == {"filled"}
+    # measured: biharmonic (tiny holes) 0.00032; ring quadric 0.00057, ring plane 0.0104, flat 0.0136
+    assert truth_error(res) < 0.0005
     check_repair(scan, res)
 
 
@@ -272,6 +293,7 @@ def test_very_elongated_hole():
     res = pipeline.repair(scan)
     (h,) = res.holes
     assert (h.bbox[1] - h.bbox[0]) > 10 * (h.bbox[3] - h.bbox[2])
+    # measured: fill.auto (powell_sabin) 0.00077; ring quadric 0.033, ring plane 0.127, flat 0.127
     assert statuses(res) == ["filled"] and truth_error(res) < 0.01
     check_repair(scan, res)
 
@@ -290,6 +312,10 @@ def test_thousands_of_tiny_holes():
     scan = tiny_holes(200)
     res = pipeline.repair(scan)
     assert len(res.holes) >= 0.99 * 200 and set(statuses(res)) == {"filled"}
+    # measured: biharmonic (tiny holes) 0.00009; ring plane 0.00042, flat 0.00097 (a ring quadric, 0.00001, beats
+    # it: over holes 5 cells wide it is the surface's Taylor polynomial, and the biharmonic's rim heights are off,
+    # tests/stages/fill/test_biharmonic.py)
+    assert truth_error(res, truth=lambda x, y: 0.05 * np.sin(2 * x) * np.cos(3 * y)) < 0.0002
     check_repair(scan, res)
 
 
@@ -335,6 +361,9 @@ def test_non_converging_method_falls_back_in_the_report(registered):
     assert h["reason"] == ("fill.test_not_converging failed: RuntimeError: did not converge after 50 iterations "
                            "(residual 3.2e-02 > tol 1e-08)")
     assert h["points_added"] > 0
+    # the fallback fills: measured biharmonic 0.0140; ring plane 0.0923, flat 0.0924 (a ring quadric, 0.0102, does
+    # better: the biharmonic sags under the dome's peak, see tests/pipeline/test_repair.py)
+    assert truth_error(res) < 0.02
     check_repair(scan, res)
 
 

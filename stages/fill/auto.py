@@ -9,7 +9,8 @@ has no point nearby (the real rim cells are only partly covered; a grid-aligned 
 Every candidate fills every problem through its own ``fill`` (the same code that fills the real hole) on a copy of
 the height field without the held-out data; its error on a problem is the RMSE of its residuals at the held-out
 raw points, averaged per cell (that shrinks the sampling noise).  The candidate with the lowest quadratic mean of
-these errors over the problems fills the real hole; if it raises there, the next best does.  Holes of at most
+these errors over the problems fills the real hole; if it raises there, the next best does (status
+``fallback``, the failure in ``reason``).  Holes of at most
 ``tiny_cells`` cells take ``fill.biharmonic`` without any cross-validation (every method agrees on them; the
 choice costs more than it gains).
 
@@ -36,7 +37,7 @@ from stages.types import Hole
 from stages.validate import OptionError, boolean, integer
 
 from .biharmonic import FillBiharmonic
-from .contract import FillStage
+from .contract import FillStage, _reason
 
 __all__ = ["FillAuto", "CANDIDATES", "BlendSurface", "pseudo_hole"]
 
@@ -370,23 +371,31 @@ class FillAuto(FillStage):
         scores = _scores(errors)
         weights = _blend_weights(resid, scores) if self["blend"] else {}
         order = sorted(stages, key=lambda k: (scores[k], list(stages).index(k)))
+        failures = []  # what failed on the real hole before the fill that stands: the report says so
         if len(weights) > 2:  # two candidates or more, plus "_cv"
+            parts = {k: v for k, v in weights.items() if k != "_cv"}
             try:
-                parts = {k: v for k, v in weights.items() if k != "_cv"}
                 patches = {k: stages[k].fill(scan, field, hole) for k in parts}
                 surface = BlendSurface([patches[k].surface for k in parts], list(parts.values()))
                 patch = self.make_patch(field, hole, surface)
                 return self._wrap(field, hole, patch, max(parts, key=parts.get), scores, problems,
                                   "cross-validation", errors, weights=weights)
-            except Exception:  # a blended candidate failed on the real hole: the best single one
-                pass
+            except Exception as err:  # a blended candidate failed on the real hole: the best single one
+                failures.append(f"blend of {', '.join(parts)} failed: {_reason(err)}")
         last = None
         for key in order:
             try:
                 patch = stages[key].fill(scan, field, hole)
-                return self._wrap(field, hole, patch, key, scores, problems, "cross-validation", errors)
             except Exception as err:  # next best
+                failures.append(f"{CANDIDATES[key][0]} (candidate {key}) failed: {_reason(err)}")
                 last = err
+                continue
+            out = self._wrap(field, hole, patch, key, scores, problems, "cross-validation", errors)
+            if failures:
+                note = f"; {out.reason}" if out.reason else ""
+                out = replace(out, status="fallback",
+                              reason="; ".join(failures) + f"; filled by candidate {key}, the next best{note}")
+            return out
         raise last
 
     def _wrap(self, field, hole, patch, key, scores, problems, reason, errors, weights=None):
@@ -398,8 +407,9 @@ class FillAuto(FillStage):
                   "problems": [p[-1] for p in problems], "reason": reason}
         if blend:
             params["cv_rmse_blend"] = weights.get("_cv", None)
-        return self.make_patch(field, hole, patch.surface, mask=patch.mask, params=params, target=patch.target,
-                               achieved=patch.achieved, extra={**patch.extra, "auto_cv": errors})
+        out = self.make_patch(field, hole, patch.surface, mask=patch.mask, params=params, target=patch.target,
+                              achieved=patch.achieved, extra={**patch.extra, "auto_cv": errors})
+        return replace(out, reason=patch.reason) if patch.reason else out  # the candidate's own note
 
 
 class BlendSurface:

@@ -1,13 +1,15 @@
 """The ``load`` stage and scan I/O: the one place that reads and writes scan files.
 
-Every other module works on :class:`stages.types.Scan` objects; open3d, laspy and pye57 file I/O stays here so that
-their traps are handled once. One module per format family:
+Every other module works on :class:`stages.types.Scan` objects; the file I/O of plyfile, trimesh, open3d, laspy and
+pye57 stays here so that their traps are handled once. One module per format family:
 
 * :mod:`.read` -- ``read_scan``, the entry point, dispatching on the extension;
-* :mod:`.ply` -- PLY headers checked before any reader trusts them, binary point PLYs read with numpy, the PLY writer;
+* :mod:`.ply` -- PLY through plyfile (header checked before the data, binary elements memory-mapped, no open3d
+  import), with the checks plyfile lacks; the PLY writer;
 * :mod:`.las` -- LAS / LAZ through laspy, georeferenced records kept exact;
 * :mod:`.e57` -- E57 through pye57;
-* :mod:`.meshes` -- OBJ, STL, OFF read through open3d; the mesh writer (PLY, GLB, OBJ, STL);
+* :mod:`.meshes` -- OBJ read through trimesh, STL and OFF through open3d; the mesh writer (PLY by plyfile, GLB and
+  OBJ by trimesh, STL by open3d);
 * :mod:`.open3d_io` -- open3d itself (lazy, silenced) and the clouds it reads (PCD, XYZ, PTS);
 * :mod:`.atomic` -- every write goes to a temporary name, is fsynced and renamed;
 * :mod:`.errors` -- :class:`ScanReadError` / :class:`ScanWriteError`, one line ``"{path}: {cause}"``;

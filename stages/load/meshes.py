@@ -1,17 +1,34 @@
-"""Meshes: OBJ, STL and OFF read through open3d (STL's per-triangle vertices merged), and the mesh writer
-(binary PLY and GLB written here, OBJ and STL by open3d)."""
+"""Meshes: OBJ read through trimesh, STL and OFF through open3d (STL's per-triangle vertices merged), and the mesh
+writer: binary PLY through plyfile, GLB and OBJ through trimesh, STL through open3d.
+
+Which library writes what, measured at 1 M vertices / 2 M triangles on the 2-core machine (see
+``benchmarks/results/io.md`` for 10 M):
+
+* OBJ: open3d writes coordinates with 6 significant digits (``%g``): a georeferenced vertex at y = 4 123 456.99 is
+  written as ``4.12346e+06``, 2.76 m off. trimesh writes them with a fixed number of decimals (10 here: float64
+  coordinates of a few million metres round-trip to the last bit, any coordinate to 1e-10), at about 2.3 times
+  open3d's time (both format every number in Python/C++ text).
+  open3d's OBJ reader parses coordinates as float32 (4 123 456.9876543209 came back as 4 123 457.0): OBJ is read by
+  trimesh's loader, float64 and in the file's vertex order, in 2.2 s where open3d took 3.3 s (300 k vertices).
+* STL: trimesh's writer took 4.3 s where open3d's takes under 0.5 s, and both write the float32 the format holds;
+  trimesh's loader with its merge of duplicate vertices took 14.5 s: open3d stays for STL, and for OFF.
+* GLB: trimesh (open3d's own GLB writer makes files its ASSIMP reader rejects: "Buffer view ... out of range").
+"""
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Iterable
 
 import numpy as np
 
 from .atomic import atomic_write
-from .errors import ScanReadError, ScanWriteError, _as_attr, _as_points, _colors_u
+from .errors import ScanReadError, ScanWriteError, _as_attr, _as_points, _colors_u, _one_line
 from .open3d_io import _open3d, _quiet_stdio
-from .ply import _ply_bytes
+from .ply import _fan, _unit_colors, _write_ply
+
+_OBJ_DIGITS = 10  # decimals of OBJ coordinates (see the module notes)
 
 
 MESH_WRITE_EXTENSIONS = (".glb", ".obj", ".ply", ".stl")
@@ -37,15 +54,56 @@ def _read_mesh_o3d(path, merge_duplicates):
     return out
 
 
+def _read_obj(path):
+    """OBJ through trimesh's loader (``load_obj``: the arrays, without building a Trimesh): float64 coordinates,
+    the file's vertex order, vertex colours and normals when the file has them, polygons fanned into triangles."""
+    import trimesh
+
+    try:
+        with open(path, "rb") as fh, warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # trimesh's texture code warns on files without texture coordinates
+            loaded = trimesh.exchange.obj.load_obj(fh, maintain_order=True, skip_materials=True)
+        # a file of vertices only comes back as the arrays themselves, one with faces as {"geometry": {name: arrays}}
+        parts = [loaded] if "vertices" in loaded else list((loaded.get("geometry") or {}).values())
+        parts = [p for p in parts if isinstance(p, dict) and len(p.get("vertices", ()))]
+        return _obj_fields(path, parts)
+    except ScanReadError:
+        raise
+    except Exception as exc:  # IndexError for a face past the vertices, ValueError on junk numbers or faces
+        raise ScanReadError(path, f"unreadable OBJ ({type(exc).__name__}: {_one_line(exc)})") from None
+
+
+def _obj_fields(path, parts):
+    if not parts:
+        raise ScanReadError(path, "no points (unreadable or empty OBJ)")
+    points, faces, at = [], [], 0
+    for p in parts:
+        v = np.asarray(p["vertices"], dtype=np.float64).reshape(-1, 3)
+        f = np.asarray(p.get("faces", np.zeros((0, 3))), dtype=np.int64)
+        if f.ndim == 2 and f.shape[1] > 3:  # quads (or larger): fans
+            f = _fan(f.ravel(), np.full(len(f), f.shape[1]))
+        if f.size and (f.ndim != 2 or f.shape[1] != 3):
+            raise ScanReadError(path, f"corrupt OBJ: faces of {f.shape[-1]} vertices (at least 3 are needed)")
+        points.append(v)
+        faces.append(f.reshape(-1, 3) + at)
+        at += len(v)
+    out = {"points": np.concatenate(points), "faces": np.concatenate(faces)}
+    for key, name in (("vertex_colors", "colors"), ("vertex_normals", "normals")):
+        arrays = [p.get(key) for p in parts]
+        if all(a is not None and len(a) == len(p["vertices"]) for a, p in zip(arrays, parts)):
+            a = np.concatenate([np.asarray(a)[:, :3] for a in arrays])
+            out[name] = _unit_colors(a) if name == "colors" else a.astype(np.float64)
+    return out
+
+
 def write_mesh(path, vertices, faces, *, colors=None, precision: str = "double", protect: Iterable = ()) -> Path:
     """Write a triangle mesh, atomically.
 
     Parameters
     ----------
     path : str or Path
-        Extension ``.ply`` (binary) or ``.glb`` (glTF 2.0 binary), both written here, or ``.obj`` / ``.stl``
-        (written by open3d). open3d's own GLB writer makes files its ASSIMP reader rejects ("Buffer view ... out
-        of range"), hence the GLB writer here.
+        Extension ``.ply`` (binary, plyfile), ``.glb`` (glTF 2.0 binary, trimesh), ``.obj`` (trimesh: coordinates
+        with 10 decimals) or ``.stl`` (binary, open3d).
     vertices : array_like, shape (V, 3), float64
     faces : array_like, shape (F, 3), int
         Indices into ``vertices``.
@@ -54,7 +112,7 @@ def write_mesh(path, vertices, faces, *, colors=None, precision: str = "double",
     precision : {'double', 'float'}
         PLY vertex coordinate type. ``'float'`` halves the size and is lossless for float32 sources. STL is
         float32; GLB stores float32 positions relative to the bounding-box centre, which goes into the node's
-        (double) translation, so georeferenced meshes keep sub-millimetre detail.
+        (double) transform, so georeferenced meshes keep sub-millimetre detail; its colours are 8-bit RGBA.
     protect : iterable of paths
         Files that must not be overwritten.
 
@@ -84,72 +142,51 @@ def write_mesh(path, vertices, faces, *, colors=None, precision: str = "double",
     if ext == ".ply":
         if precision not in ("double", "float"):
             raise ScanWriteError(path, f"precision must be 'double' or 'float', got {precision!r}")
-        pt, dt = ("double", "f8") if precision == "double" else ("float", "f4")
-        fields = [(k, pt, dt, v[:, i]) for i, k in enumerate("xyz")]
+        dt = "f8" if precision == "double" else "f4"
+        fields = [(k, dt, v[:, i]) for i, k in enumerate("xyz")]
         if colors is not None:
             c = _colors_u(path, colors, 255.0).astype(np.uint8)
-            fields += [(k, "uchar", "u1", c[:, i]) for i, k in enumerate(("red", "green", "blue"))]
-        data = _ply_bytes(fields, len(v), faces=f.astype(np.int32))
-        return atomic_write(path, lambda tmp: tmp.write_bytes(data), protect=protect)
+            fields += [(k, "u1", c[:, i]) for i, k in enumerate(("red", "green", "blue"))]
+        return atomic_write(path, lambda tmp: _write_ply(tmp, fields, len(v), faces=f), protect=protect)
 
-    if ext == ".glb":
-        data = _glb_bytes(v, f, colors)
-        return atomic_write(path, lambda tmp: tmp.write_bytes(data), protect=protect)
+    if ext in (".glb", ".obj"):
+        rgba = None if colors is None else np.column_stack([_colors_u(path, colors, 255.0).astype(np.uint8),
+                                                            np.full(len(v), 255, np.uint8)])
+        return atomic_write(path, lambda tmp: _write_trimesh(tmp, ext, v, f, rgba), protect=protect)
 
     o3d = _open3d()
     # open3d's vector wrappers refuse read-only arrays (a Scan's are): hand them writable copies
     mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.array(v, dtype=np.float64)),
                                      o3d.utility.Vector3iVector(np.array(f, dtype=np.int32)))
-    if colors is not None and ext != ".stl":
-        mesh.vertex_colors = o3d.utility.Vector3dVector(np.array(colors, dtype=np.float64))
-    if ext == ".stl":
-        mesh.compute_triangle_normals()  # open3d refuses to write STL without them
-    else:
-        mesh.compute_vertex_normals()
+    mesh.compute_triangle_normals()  # open3d refuses to write STL without them (STL has no colours)
 
     def _write(tmp):
         with _quiet_stdio():
-            ok = o3d.io.write_triangle_mesh(str(tmp), mesh, write_ascii=False, write_vertex_normals=(ext != ".stl"),
-                                            write_vertex_colors=colors is not None, write_triangle_uvs=False)
+            ok = o3d.io.write_triangle_mesh(str(tmp), mesh, write_ascii=False, write_vertex_normals=False,
+                                            write_vertex_colors=False, write_triangle_uvs=False)
         if not ok:
-            raise ScanWriteError(path, f"open3d could not write the {ext[1:].upper()} mesh")
+            raise ScanWriteError(path, "open3d could not write the STL mesh")
 
     return atomic_write(path, _write, protect=protect)
 
 
-def _glb_bytes(v, f, colors=None):
-    """A minimal glTF 2.0 binary: one mesh, float32 positions (centred), optional COLOR_0, uint32 indices."""
-    import json
-    import struct
+def _write_trimesh(tmp, ext, v, f, rgba):
+    """GLB or OBJ through trimesh (imported here: 0.4-0.5 s that only these formats pay)."""
+    import trimesh
 
-    centre = 0.5 * (v.min(axis=0) + v.max(axis=0))
-    pos = (v - centre).astype("<f4")
-    blobs = [pos.tobytes(), f.astype("<u4").tobytes()]
-    if colors is not None:
-        blobs.append(np.asarray(colors, dtype="<f4").tobytes())
-    views, offset = [], 0
-    for i, b in enumerate(blobs):
-        views.append({"buffer": 0, "byteOffset": offset, "byteLength": len(b), "target": 34963 if i == 1 else 34962})
-        offset += len(b) + (-len(b)) % 4
-    accessors = [
-        {"bufferView": 0, "componentType": 5126, "count": len(v), "type": "VEC3",
-         "min": pos.min(axis=0).tolist(), "max": pos.max(axis=0).tolist()},
-        {"bufferView": 1, "componentType": 5125, "count": int(f.size), "type": "SCALAR"},
-    ]
-    attributes = {"POSITION": 0}
-    if colors is not None:
-        accessors.append({"bufferView": 2, "componentType": 5126, "count": len(v), "type": "VEC3"})
-        attributes["COLOR_0"] = 2
-    gltf = {
-        "asset": {"version": "2.0", "generator": "scanmend"},
-        "scene": 0, "scenes": [{"nodes": [0]}],
-        "nodes": [{"mesh": 0, "translation": centre.tolist()}],
-        "meshes": [{"primitives": [{"attributes": attributes, "indices": 1, "mode": 4}]}],
-        "buffers": [{"byteLength": offset}], "bufferViews": views, "accessors": accessors,
-    }
-    js = json.dumps(gltf, separators=(",", ":")).encode()
-    js += b" " * ((-len(js)) % 4)
-    binary = b"".join(b + b"\0" * ((-len(b)) % 4) for b in blobs)
-    total = 12 + 8 + len(js) + 8 + len(binary)
-    return (struct.pack("<4sII", b"glTF", 2, total) + struct.pack("<I4s", len(js), b"JSON") + js
-            + struct.pack("<I4s", len(binary), b"BIN\0") + binary)
+    if ext == ".obj":
+        mesh = trimesh.Trimesh(vertices=v, faces=f, vertex_colors=rgba, process=False, validate=False)
+        text = trimesh.exchange.obj.export_obj(mesh, include_normals=False, include_texture=False,
+                                               digits=_OBJ_DIGITS, header="written by scanmend")
+        Path(tmp).write_text(text)
+        return
+    # glTF positions are float32: they are stored relative to the bounding-box centre, which goes into the node's
+    # transform (float64 in the JSON), so a georeferenced mesh keeps its detail
+    centre = 0.5 * (v.min(axis=0) + v.max(axis=0)) if len(v) else np.zeros(3)
+    mesh = trimesh.Trimesh(vertices=(v - centre).astype(np.float32), faces=f, vertex_colors=rgba, process=False,
+                           validate=False)
+    node = np.eye(4)
+    node[:3, 3] = centre
+    scene = trimesh.Scene()
+    scene.add_geometry(mesh, transform=node)
+    Path(tmp).write_bytes(trimesh.exchange.gltf.export_glb(scene, include_normals=False))

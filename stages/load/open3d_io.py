@@ -11,7 +11,7 @@ import sys
 
 import numpy as np
 
-from .errors import ScanReadError
+from .errors import ScanReadError, _one_line
 
 # PLY/PCD property names that other tools (CloudCompare, scanners) use for intensity.
 _INTENSITY_NAMES = ("intensity", "scalar_intensity", "scalar_Intensity", "Intensity", "reflectance")
@@ -68,14 +68,33 @@ def _read_cloud_o3d(path):
     if pc.has_normals():
         out["normals"] = np.asarray(pc.normals).copy()
     if ext == "pcd":
-        # The legacy reader drops PCD intensity; the tensor reader keeps it.
-        try:
-            with _quiet_stdio():
-                t = o3d.t.io.read_point_cloud(str(path))
-            for k in _INTENSITY_NAMES:
-                if k in t.point and t.point[k].shape[0] == len(pts):
-                    out["intensity"] = t.point[k].numpy().reshape(-1).astype(np.float64)
-                    break
-        except Exception:
-            pass
+        # The legacy reader drops PCD intensity; the tensor reader keeps it. A file that declares intensity and
+        # comes back without it gets a warning in the report, never a silent loss.
+        declared = [k for k in _pcd_fields(path) if k in _INTENSITY_NAMES]
+        if declared:
+            cause = f"open3d's tensor reader did not return field '{declared[0]}'"
+            try:
+                with _quiet_stdio():
+                    t = o3d.t.io.read_point_cloud(str(path))
+                for k in _INTENSITY_NAMES:
+                    if k in t.point and t.point[k].shape[0] == len(pts):
+                        out["intensity"] = t.point[k].numpy().reshape(-1).astype(np.float64)
+                        break
+            except Exception as exc:
+                cause = f"open3d's tensor reader failed ({_one_line(exc)})"
+            if "intensity" not in out:
+                out["warnings"] = [f"intensity not read: {cause}; the outputs have none"]
     return out
+
+
+def _pcd_fields(path) -> list[str]:
+    """The FIELDS a PCD header declares (the header is ASCII up to its DATA line)."""
+    with open(path, "rb") as f:
+        head = f.read(1 << 16).decode("latin-1")
+    for line in head.splitlines():
+        words = line.split()
+        if words and words[0] == "FIELDS":
+            return words[1:]
+        if words and words[0] == "DATA":
+            break
+    return []

@@ -1,281 +1,332 @@
-"""PLY: the header parsed and checked before any reader trusts it, vertices read with numpy, and the binary
-PLY writer.
+"""PLY through ``plyfile``: headers parsed, binary elements memory-mapped and every file written by it, with the
+checks a scan reader needs around it.
 
-open3d reads a truncated binary PLY without complaint (garbage points) and its legacy reader drops extra
-properties (intensity, ``synthetic``): headers and record sizes are checked here, binary point PLYs read with
-numpy (no open3d import; keeps ushort intensity and mixed float/double coordinates), the rest through open3d's
-tensor API."""
+plyfile parses the header, memory-maps binary elements (any property type, both byte orders, no open3d import) and
+writes the header and the vertices. What it does not do is kept here, each measured (plyfile 1.1.5, 2 cores):
+
+* it reads the first ``count`` records of a file that holds more and ignores the rest (``lying_header_fewer`` of the
+  bad-input corpus: 100 of its 200 points, silently), and gives a binary file cut short one row number: the file's
+  size is checked against the header first (:func:`_check_size`), in bytes;
+* it reads and writes list properties record by record in Python: 200 000 triangles read in 1.07 s and written in
+  0.52 s (about 107 s and 52 s for the 20 M triangles of a 10 M-vertex mesh): triangle lists are memory-mapped with
+  plyfile's ``known_list_len`` and written with numpy (:func:`_write_ply`); plyfile's own loop stays for polygons;
+* it reads ASCII records one by one in Python: 2.55 s for 200 000 points (about 127 s at 10 M; open3d took 0.41 s
+  for them): ASCII elements are read with ``np.loadtxt`` (0.07 s), plyfile's reader serves variable-length lists and
+  rows ``np.loadtxt`` refuses (:func:`_read_ascii`);
+* it does not check faces against the vertices (an index past the vertices, or a face of 0 indices, which made
+  open3d segfault): :func:`_faces` checks them and fans polygons into triangles.
+"""
 
 from __future__ import annotations
 
+import re
+import warnings
 from pathlib import Path
 from typing import Iterable
 
 import numpy as np
+from plyfile import PlyData, PlyElement, PlyElementParseError, PlyHeaderParseError, PlyListProperty
 
 from .atomic import atomic_write
-from .errors import _MIN_POINTS, ScanReadError, _as_attr, _as_points, _colors_u
-from .open3d_io import _INTENSITY_NAMES, _open3d, _quiet_stdio
+from .errors import _MIN_POINTS, ScanReadError, _as_attr, _as_points, _colors_u, _one_line
+from .open3d_io import _INTENSITY_NAMES  # (open3d itself is imported only when a reader needs it)
 
-_PLY_TYPES = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
-    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
-    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
-}
+_FACE_LISTS = ("vertex_indices", "vertex_index")
 
-def _parse_ply_header(path):
-    """Parse a PLY header.
 
-    Returns
-    -------
-    dict
-        ``format`` ('ascii', 'binary_little_endian', 'binary_big_endian'), ``header_bytes``, ``elements``: list of
-        ``(name, count, props)`` with props a list of ``(name, type)`` or ``(name, ('list', count_t, item_t))``.
-    """
+def _read_ply(path):
+    """The fields of a PLY file (points, colours, normals, intensity, synthetic, faces) as :func:`read_scan` wants
+    them; every failure is a one-line :class:`ScanReadError`."""
+    size = path.stat().st_size
+    try:
+        with open(path, "rb") as raw, warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # np.loadtxt warns on an empty list (a face of 0 indices)
+            f = _ascii_comments(raw)
+            hdr = _header(path, f)
+            start = f.tell()
+            if "vertex" not in hdr:
+                raise ScanReadError(path, "no points (PLY has no vertex element)")
+            n = hdr["vertex"].count
+            if n < _MIN_POINTS:
+                raise ScanReadError(path, f"{n} point{'s' if n != 1 else ''}, at least {_MIN_POINTS} are needed")
+            data = _read_ascii(path, f, hdr, start) if hdr.text else _read_binary(path, f, hdr, start, size)
+            return _fields(path, data)
+    except ScanReadError:
+        raise
+    except PlyElementParseError as exc:
+        raise ScanReadError(path, _element_error(exc)) from None
+    except Exception as exc:  # a safety net: whatever plyfile or numpy raise is one line naming the file
+        raise ScanReadError(path, f"unreadable PLY ({type(exc).__name__}: {_one_line(exc)})") from None
+
+
+def _header(path, f) -> PlyData:
+    """plyfile's header parser (``PlyData.read`` runs it before the data; called alone so that the header is checked
+    before any data is read), ``f`` left at the first data byte; its errors as one line."""
+    try:
+        hdr = PlyData._parse_header(f)
+    except PlyHeaderParseError as exc:
+        if exc.message in ("expected 'ply'", "unexpected characters after 'ply'"):
+            raise ScanReadError(path, "not a PLY file (missing 'ply' magic line)") from None
+        if exc.message == "early end-of-file":
+            raise ScanReadError(path, "bad PLY header (no end_header line)") from None
+        msg = re.sub(r"field type (\S+) not in .*", r"unknown property type \1", exc.message)
+        lines = _header_lines(path)
+        text = lines[exc.line - 1].decode("ascii", "replace").strip() if 0 < exc.line <= len(lines) else ""
+        raise ScanReadError(path, f"bad PLY header (line {exc.line}" + (f", {text!r}" if text else "")
+                            + f": {msg})") from None
+    except UnicodeDecodeError:  # plyfile decodes the header as ASCII, and so would any PLY reader
+        lines = _header_lines(path)
+        if not lines or lines[0].rstrip() != b"ply":
+            raise ScanReadError(path, "not a PLY file (missing 'ply' magic line)") from None
+        bad = [raw for raw in lines if not raw.isascii()] or [b""]
+        line = next((raw for raw in bad if not raw.lstrip().startswith((b"comment", b"obj_info"))), bad[0])
+        raise ScanReadError(path, f"bad PLY header (non-ASCII bytes in {line.decode('ascii', 'replace').strip()!r})"
+                            ) from None
+    except ValueError as exc:  # plyfile refuses a name declared twice without saying which
+        raise ScanReadError(path, f"bad PLY header ({_declared_twice(path) or _one_line(exc)})") from None
+    for e in hdr:
+        if e.count < 0:
+            raise ScanReadError(path, f"bad PLY header (element {e.name!r} has a negative count)")
+    return hdr
+
+
+class _AsciiComments:
+    """The file, the non-ASCII bytes of its header's comments read as '?': plyfile decodes the whole header as
+    ASCII and refuses a comment such as ``comment TextureFile Jürgen.jpg``, which other readers (and scanmend
+    before plyfile) skip. Everything but ``read`` is the file's own (``fileno`` for the memory map)."""
+
+    def __init__(self, f, end):
+        self._f, self._end = f, end
+
+    def read(self, n=-1):
+        at = self._f.tell()
+        b = self._f.read(n)
+        if at < self._end:
+            k = min(len(b), self._end - at)
+            b = bytes(c if c < 128 else 63 for c in b[:k]) + b[k:]
+        return b
+
+    def __getattr__(self, name):
+        return getattr(self._f, name)
+
+
+def _ascii_comments(f):
+    """``f``, or :class:`_AsciiComments` over it when the only non-ASCII bytes of its header are in comments."""
+    head = f.read(1 << 16)
+    f.seek(0)
+    end = head.find(b"end_header")
+    if end < 0 or head[:end].isascii():
+        return f
+    if any(not line.isascii() and not line.lstrip().startswith((b"comment", b"obj_info"))
+           for line in head[:end].splitlines()):
+        return f
+    return _AsciiComments(f, end)
+
+
+def _header_lines(path) -> list[bytes]:
     with open(path, "rb") as f:
-        first = f.readline(64)
-        if first.rstrip(b"\r\n") != b"ply":
-            raise ScanReadError(path, "not a PLY file (missing 'ply' magic line)")
-        fmt = None
-        elements = []
-        for _ in range(100000):
-            raw = f.readline(4096)
-            if not raw:
-                raise ScanReadError(path, "bad PLY header (no end_header line)")
-            line = raw.decode("ascii", "replace").strip()
-            words = line.split()
-            if not words or words[0] in ("comment", "obj_info"):
-                continue
-            if not raw.isascii():  # open3d hands property names to Python as UTF-8 and fails on other bytes
-                raise ScanReadError(path, f"bad PLY header (non-ASCII bytes in {line!r})")
-            key = words[0]
-            if key == "end_header":
-                break
-            if key == "format" and len(words) >= 2:
-                fmt = words[1]
-            elif key == "element" and len(words) == 3 and words[2].isdigit():
-                elements.append((words[1], int(words[2]), []))
-            elif key == "property" and elements:
-                if words[-1] in (pname for pname, _ in elements[-1][2]):
-                    raise ScanReadError(path, f"bad PLY header (property {words[-1]!r} declared twice in element "
-                                              f"{elements[-1][0]!r})")
-                if len(words) == 5 and words[1] == "list":
-                    if words[2] not in _PLY_TYPES or words[3] not in _PLY_TYPES:
-                        raise ScanReadError(path, f"bad PLY header (unknown type in {line!r})")
-                    elements[-1][2].append((words[4], ("list", _PLY_TYPES[words[2]], _PLY_TYPES[words[3]])))
-                elif len(words) == 3 and words[1] in _PLY_TYPES:
-                    elements[-1][2].append((words[2], _PLY_TYPES[words[1]]))
-                else:
-                    raise ScanReadError(path, f"bad PLY header (cannot parse {line!r})")
-            else:
-                raise ScanReadError(path, f"bad PLY header (cannot parse {line!r})")
-        else:
-            raise ScanReadError(path, "bad PLY header (no end_header line)")
-        header_bytes = f.tell()
-    if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
-        raise ScanReadError(path, f"bad PLY header (unknown format {fmt!r})")
-    return {"format": fmt, "header_bytes": header_bytes, "elements": elements}
+        head = f.read(1 << 20)
+    end = head.find(b"end_header")
+    return head[:end if end >= 0 else None].splitlines()
 
-def _check_ply_size(path, hdr):
-    """Catch truncated files and headers that lie about counts (open3d reads garbage or silently stops)."""
-    have = path.stat().st_size - hdr["header_bytes"]
-    counts = ", ".join(f"{c} {name}" for name, c, _ in hdr["elements"])
-    if hdr["format"] == "ascii":
-        with open(path, "rb") as f:
-            f.seek(hdr["header_bytes"])
-            lines = sum(1 for line in f if line.strip())
-        need = sum(c for _, c, _ in hdr["elements"])
-        if lines < need:
-            raise ScanReadError(path, f"truncated PLY: header declares {counts} ({need} lines) but only {lines} follow")
-        if lines > need:
-            raise ScanReadError(path, f"PLY header declares {counts} ({need} lines) but {lines} follow")
-        return
-    need = 0
-    exact = True
-    for _, count, props in hdr["elements"]:
+
+def _declared_twice(path):
+    """Which element or property a header declares twice (for the message)."""
+    elements, props = set(), None
+    for raw in _header_lines(path):
+        w = raw.decode("ascii", "replace").split()
+        if w[:1] == ["element"] and len(w) > 1:
+            if w[1] in elements:
+                return f"element {w[1]!r} declared twice"
+            elements.add(w[1])
+            props = (w[1], set())
+        elif w[:1] == ["property"] and len(w) > 2 and props:
+            if w[-1] in props[1]:
+                return f"property {w[-1]!r} declared twice in element {props[0]!r}"
+            props[1].add(w[-1])
+    return None
+
+
+def _counts(hdr):
+    return ", ".join(f"{e.count} {e.name}" for e in hdr)
+
+
+def _check_size(path, hdr, have):
+    """A binary file must hold the records its header declares (exactly, without list properties; at least
+    triangles, with faces): plyfile would read a longer file's first records and stop, silently."""
+    need, exact = 0, True
+    for e in hdr:
         rec = 0
-        for _, t in props:
-            if isinstance(t, tuple):
-                # A list holds at least 3 items (a triangle): a lower bound on the size.
-                rec += np.dtype(t[1]).itemsize + 3 * np.dtype(t[2]).itemsize
+        for p in e.properties:
+            if isinstance(p, PlyListProperty):  # a lower bound: a triangle for a face, the count for other lists
+                len_t, val_t = p.list_dtype()
+                rec += np.dtype(len_t).itemsize + 3 * np.dtype(val_t).itemsize * (p.name in _FACE_LISTS)
                 exact = False
             else:
-                rec += np.dtype(t).itemsize
-        need += rec * count
+                rec += np.dtype(p.dtype()).itemsize
+        need += rec * e.count
     if have < need:
-        raise ScanReadError(path, f"truncated PLY: header declares {counts} ({need} bytes) but only {have} bytes follow")
+        raise ScanReadError(path, f"truncated PLY: header declares {_counts(hdr)} ({need} bytes) but only {have} "
+                                  "bytes follow")
     if exact and have > need:
-        raise ScanReadError(path, f"PLY header declares {counts} ({need} bytes) but {have} bytes follow")
+        raise ScanReadError(path, f"PLY header declares {_counts(hdr)} ({need} bytes) but {have} bytes follow")
 
-def _check_ply_records(path, hdr, n_vertices):
-    """Walk every record of a PLY with list properties and check what open3d's reader trusts.
 
-    open3d (RPly) segfaults on a face list with no index, and reads an ASCII row with a token too few or too
-    many by shifting every later value (garbage points, faces pointing anywhere): rows must hold exactly their
-    properties' tokens, faces at least 3 indices, each a vertex. ASCII point clouds are checked too (under a
-    second per million rows, a fraction of open3d's own parse of the text).
-    """
-    is_ascii = hdr["format"] == "ascii"
-    endian = ">" if hdr["format"] == "binary_big_endian" else "<"
-    with open(path, "rb") as f:
-        f.seek(hdr["header_bytes"])
-        data = f.read()
+def _read_binary(path, f, hdr, start, size):
+    _check_size(path, hdr, size - start)
+    triangles = {e.name: {p.name: 3 for p in e.properties if p.name in _FACE_LISTS}
+                 for e in hdr if e.name == "face"}
+    f.seek(0)
+    try:
+        ply = PlyData.read(f, mmap="r", known_list_len=triangles)
+    except PlyElementParseError as exc:
+        if exc.message != "unexpected list length":
+            raise
+        f.seek(0)  # not all triangles: plyfile reads the face element record by record
+        ply = PlyData.read(f, mmap="r")
+    data, end = {e.name: e.data for e in ply}, f.tell()
+    if end != size:
+        if "face" in data:  # a face of too few indices explains the wrong length better
+            _faces(path, data["face"], hdr["vertex"].count)
+        raise ScanReadError(path, f"PLY header declares {end - start} bytes of data but {size - start} follow")
+    return data
+
+
+def _read_ascii(path, f, hdr, start):
+    """ASCII elements read with ``np.loadtxt`` (one row a record; triangle lists as four columns); plyfile's
+    record-by-record reader only where ``np.loadtxt`` cannot serve: variable-length lists, and bad rows."""
+    f.seek(start)
+    rows = [r for r in f.read().splitlines() if r.strip()]
+    need = sum(e.count for e in hdr)
+    if len(rows) < need:
+        raise ScanReadError(path, f"truncated PLY: header declares {_counts(hdr)} ({need} lines) but only "
+                                  f"{len(rows)} follow")
+    if len(rows) > need:
+        raise ScanReadError(path, f"PLY header declares {_counts(hdr)} ({need} lines) but {len(rows)} follow")
+    out, at = {}, 0
+    for e in hdr:
+        lines, at = rows[at:at + e.count], at + e.count
+        lists = [p for p in e.properties if isinstance(p, PlyListProperty)]
+        cols = []
+        for p in e.properties:
+            if isinstance(p, PlyListProperty):
+                cols += [(p.name + "\nlen", p.len_dtype), (p.name, p.val_dtype, (3,))]
+            else:
+                cols.append((p.name, p.val_dtype))
+        try:
+            rec = np.loadtxt(lines, dtype=np.dtype(cols), comments=None, ndmin=1)
+        except ValueError as exc:
+            if not lists:
+                raise ScanReadError(path, _ascii_row_error(e, lines, exc)) from None
+            rec = None
+        if rec is not None and all((rec[p.name + "\nlen"] == 3).all() for p in lists):
+            out[e.name] = rec[[p.name for p in e.properties]] if lists else rec
+            continue
+        f.seek(0)
+        return {e.name: e.data for e in PlyData.read(f)}  # plyfile's reader for the lists (and their errors)
+    return out
+
+
+def _ascii_row_error(e, lines, exc) -> str:
+    """The first row of a scalar element that ``np.loadtxt`` refused: a count of values, or a value's type."""
+    for r, line in enumerate(lines):
+        k = len(line.split())
+        if k != len(e.properties):
+            return f"corrupt PLY: {e.name} {r} has {k} values, the header declares {len(e.properties)}"
+    m = re.search(r"could not convert string (.*) to (\w+) at row (\d+), column (\d+)", str(exc))
+    if m and int(m.group(4)) <= len(e.properties):
+        prop = e.properties[int(m.group(4)) - 1]
+        return f"corrupt PLY: {e.name} {m.group(3)}: {m.group(1)} is not a {str(prop).split()[1]} ('{prop.name}')"
+    return f"corrupt PLY: {e.name}: {_one_line(exc)}"
+
+
+def _element_error(exc: PlyElementParseError) -> str:
+    """plyfile's message on a record, as one line in the words of the other PLY errors."""
+    e, row = exc.element, exc.row
+    where = f"{e.name} {row}" if e is not None and row is not None else (e.name if e is not None else "data")
+    prop = f" ('{exc.prop.name}')" if exc.prop is not None else ""
+    if exc.message == "early end-of-file" and e is not None:
+        return f"truncated PLY: {where} of {e.count} is cut off"
+    if exc.message == "early end-of-line" and isinstance(exc.prop, PlyListProperty):
+        return f"corrupt PLY: {where}: list '{exc.prop.name}' has fewer values than its count"
+    if exc.message == "early end-of-line":
+        return f"corrupt PLY: {where} has too few values{prop}"
+    if exc.message == "expected end-of-line":
+        return f"corrupt PLY: {where} has more values than its properties take"
+    return f"corrupt PLY: {where}: {exc.message}{prop}"
+
+
+def _faces(path, face, n_vertices):
+    """The faces of a ``face`` element as (F, 3) int64, checked: each has at least 3 indices, each a vertex.
+    Polygons become fans of triangles (open3d, which read them before, ear-clipped them: the same triangles for
+    the convex polygons scanners write)."""
+    key = next((k for k in _FACE_LISTS if k in (face.dtype.names or ())), None)
+    if key is None or len(face) == 0:
+        return None
+    idx = face[key]
 
     def bad(msg):
         return ScanReadError(path, f"corrupt PLY: {msg}")
 
-    def check_face(name, rec, idx):
-        if name != "face":
-            return
-        if len(idx) < 3:
-            raise bad(f"face {rec} has {len(idx)} vertex indices (at least 3 are needed)")
-        lo, hi = min(idx), max(idx)
-        if lo < 0 or hi >= n_vertices:
-            raise bad(f"face {rec} references vertex {lo if lo < 0 else hi} but there are {n_vertices} vertices")
+    if idx.dtype != object:  # triangles, memory-mapped or read by np.loadtxt
+        tri = np.array(idx, dtype=np.int64)  # a plain array (no memory-map subclass) that outlives the file
+        out = (tri < 0) | (tri >= n_vertices)
+        if out.any():
+            r = int(np.flatnonzero(out.any(axis=1))[0])
+            v = tri[r, out[r]][0]
+            raise bad(f"face {r} references vertex {v} but there are {n_vertices} vertices")
+        return tri
+    lengths = np.fromiter((len(a) for a in idx), dtype=np.int64, count=len(idx))
+    if lengths.min() < 3:
+        r = int(np.argmax(lengths < 3))
+        raise bad(f"face {r} has {lengths[r]} vertex indices (at least 3 are needed)")
+    flat = np.concatenate(idx).astype(np.int64)
+    out = (flat < 0) | (flat >= n_vertices)
+    if out.any():
+        k = int(np.argmax(out))
+        r = int(np.searchsorted(np.cumsum(lengths), k, side="right"))
+        raise bad(f"face {r} references vertex {flat[k]} but there are {n_vertices} vertices")
+    return _fan(flat, lengths)
 
-    if is_ascii:
-        rows = [r for r in data.split(b"\n") if r.strip()]
-        at = 0
-        for name, count, props in hdr["elements"]:
-            has_list = any(isinstance(t, tuple) for _, t in props)
-            for rec in range(count):
-                tok = rows[at + rec].split()
-                if not has_list:
-                    if len(tok) != len(props):
-                        raise bad(f"{name} {rec} has {len(tok)} values, the header declares {len(props)}")
-                    continue
-                k = 0
-                for pname, t in props:
-                    if not isinstance(t, tuple):
-                        k += 1
-                        continue
-                    try:
-                        m = int(tok[k])
-                        idx = [int(v) for v in tok[k + 1:k + 1 + m]]
-                    except (IndexError, ValueError):
-                        raise bad(f"{name} {rec}: unreadable list '{pname}'") from None
-                    if m < 0 or len(idx) != m:
-                        raise bad(f"{name} {rec}: list '{pname}' declares {m} items, {len(idx)} follow")
-                    if pname in ("vertex_indices", "vertex_index"):
-                        check_face(name, rec, idx)
-                    k += 1 + m
-                if k != len(tok):
-                    raise bad(f"{name} {rec} has {len(tok)} values, its properties take {k}")
-            at += count
-        return
 
-    off = 0
-    for name, count, props in hdr["elements"]:
-        if not any(isinstance(t, tuple) for _, t in props):
-            off += count * sum(np.dtype(t).itemsize for _, t in props)
-            continue
-        if len(props) == 1:  # the usual face element: one list; fast path when every face is a triangle
-            pname, (_, ct, it) = props[0]
-            dt = np.dtype([("n", endian + ct), ("v", endian + it, (3,))])
-            if len(data) - off >= count * dt.itemsize:
-                rec = np.frombuffer(data, dtype=dt, count=count, offset=off)
-                if (rec["n"] == 3).all():
-                    if name == "face" and pname in ("vertex_indices", "vertex_index") and count:
-                        v = rec["v"].astype(np.int64)
-                        if v.min() < 0 or v.max() >= n_vertices:
-                            r = int(np.flatnonzero(((v < 0) | (v >= n_vertices)).any(axis=1))[0])
-                            check_face(name, r, v[r].tolist())
-                    off += count * dt.itemsize
-                    continue
-        for rec in range(count):  # general walk, record by record
-            for pname, t in props:
-                if not isinstance(t, tuple):
-                    off += np.dtype(t).itemsize
-                    continue
-                _, ct, it = t
-                cdt, idt = np.dtype(endian + ct), np.dtype(endian + it)
-                if off + cdt.itemsize > len(data):
-                    raise ScanReadError(path, f"truncated PLY: {name} {rec} of {count} is cut off")
-                m = int(np.frombuffer(data, dtype=cdt, count=1, offset=off)[0])
-                off += cdt.itemsize
-                if m < 0 or off + m * idt.itemsize > len(data):
-                    raise ScanReadError(path, f"truncated PLY: {name} {rec} of {count} is cut off")
-                idx = np.frombuffer(data, dtype=idt, count=m, offset=off).astype(np.int64).tolist()
-                off += m * idt.itemsize
-                if pname in ("vertex_indices", "vertex_index"):
-                    check_face(name, rec, idx)
-    if off != len(data):
-        raise ScanReadError(path, f"PLY header declares {off} bytes of data but "
-                                  f"{len(data)} follow")
+def _fan(flat, lengths):
+    """Polygons (their indices one after the other, ``lengths`` each) as fans of triangles (v0, v[j+1], v[j+2])."""
+    first = np.cumsum(lengths) - lengths
+    fan = lengths - 2
+    poly = np.repeat(np.arange(len(lengths)), fan)
+    j = np.arange(int(fan.sum())) - np.repeat(np.cumsum(fan) - fan, fan)
+    return np.column_stack([flat[first[poly]], flat[first[poly] + j + 1], flat[first[poly] + j + 2]])
 
-def _read_ply(path):
-    hdr = _parse_ply_header(path)
-    elems = {name: (count, props) for name, count, props in hdr["elements"]}
-    if "vertex" not in elems:
-        raise ScanReadError(path, "no points (PLY has no vertex element)")
-    n_faces = elems.get("face", (0, []))[0]
-    if elems["vertex"][0] < _MIN_POINTS:
-        n = elems["vertex"][0]
-        raise ScanReadError(path, f"{n} point{'s' if n != 1 else ''}, at least {_MIN_POINTS} are needed")
-    _check_ply_size(path, hdr)
-    if n_faces > 0 or hdr["format"] == "ascii":
-        _check_ply_records(path, hdr, elems["vertex"][0])
-    if n_faces > 0:
-        from .meshes import _read_mesh_o3d  # meshes imports this module's writer
 
-        return _read_mesh_o3d(path, merge_duplicates=False)
-    if hdr["format"] != "ascii" and all(not isinstance(t, tuple) for _, _, props in hdr["elements"] for _, t in props):
-        out, attrs = _read_binary_ply_vertices(path, hdr)
-    else:
-        o3d = _open3d()
-        try:
-            with _quiet_stdio():
-                pc = o3d.t.io.read_point_cloud(str(path))
-            if "positions" not in pc.point or pc.point.positions.shape[0] == 0:
-                raise ScanReadError(path, "no points (unreadable or empty PLY)")
-            out = {"points": pc.point.positions.numpy().astype(np.float64)}
-            attrs = {k: pc.point[k].numpy() for k in pc.point if k != "positions"}
-        except ScanReadError:
-            raise
-        except Exception as exc:  # open3d raises RuntimeError on some corrupt inputs
-            raise ScanReadError(path, f"unreadable PLY ({exc})") from None
-    if "colors" in attrs:
-        c = attrs["colors"]
-        out["colors"] = _unit_colors(c)
-    if "normals" in attrs:
-        out["normals"] = attrs["normals"]
-    for k in _INTENSITY_NAMES:
-        if k in attrs:
-            out["intensity"] = attrs[k].reshape(-1)
-            break
-    if "synthetic" in attrs:
-        out["synthetic"] = attrs["synthetic"].reshape(-1)
-    return out
-
-def _read_binary_ply_vertices(path, hdr):
-    """The vertices of a binary PLY whose elements hold only scalar properties (the usual point cloud), read with
-    one structured ``np.fromfile``: no open3d import (0.5-0.8 s) for the commonest input.  The file's size was
-    checked against the header (:func:`_check_ply_size`), so the records are complete.  Returns the fields and
-    attributes named as open3d's tensor reader names them (``colors``, ``normals``, the other properties by name).
-    """
-    order = "<" if hdr["format"] == "binary_little_endian" else ">"
-    offset = hdr["header_bytes"]
-    for name, count, props in hdr["elements"]:
-        dtype = np.dtype([(pname, order + t) for pname, t in props])
-        if name == "vertex":
-            break
-        offset += dtype.itemsize * count
-    names = dtype.names or ()
+def _fields(path, data):
+    vert = data["vertex"]
+    names = vert.dtype.names or ()
     if not {"x", "y", "z"} <= set(names):
         raise ScanReadError(path, "no points (the PLY vertex element has no x, y, z properties)")
-    rec = np.fromfile(path, dtype=dtype, count=count, offset=offset)
-    out = {"points": np.column_stack([rec["x"], rec["y"], rec["z"]]).astype(np.float64)}
-    native = lambda *ks: np.column_stack([rec[k].astype(rec[k].dtype.newbyteorder("=")) for k in ks])  # noqa: E731
-    attrs = {}
+    out = {"points": _columns(vert, ("x", "y", "z"), np.float64)}
     if {"red", "green", "blue"} <= set(names):
-        attrs["colors"] = native("red", "green", "blue")
+        out["colors"] = _unit_colors(_columns(vert, ("red", "green", "blue")))
     if {"nx", "ny", "nz"} <= set(names):
-        attrs["normals"] = native("nx", "ny", "nz")
-    for k in names:
-        if k not in ("x", "y", "z", "red", "green", "blue", "nx", "ny", "nz"):
-            attrs[k] = native(k)
-    return out, attrs
+        out["normals"] = _columns(vert, ("nx", "ny", "nz"))
+    for k in _INTENSITY_NAMES:
+        if k in names and vert.dtype[k].shape == () and vert.dtype[k] != object:
+            out["intensity"] = _columns(vert, (k,))[:, 0]
+            break
+    if "synthetic" in names and vert.dtype["synthetic"].shape == ():
+        out["synthetic"] = _columns(vert, ("synthetic",))[:, 0]
+    if "face" in data:
+        out["faces"] = _faces(path, data["face"], len(vert))
+    return out
+
+
+def _columns(rec, keys, dtype=None):
+    """Fields of a (possibly memory-mapped, possibly big-endian) record array as one native (N, k) array."""
+    dt = np.result_type(*(rec.dtype[k] for k in keys)) if dtype is None else np.dtype(dtype)
+    out = np.empty((len(rec), len(keys)), dtype=dt.newbyteorder("="))
+    for i, k in enumerate(keys):
+        out[:, i] = rec[k]
+    return out
+
 
 def _unit_colors(c):
     """Integer or float colours -> float64 in [0, 1]."""
@@ -290,25 +341,28 @@ def _unit_colors(c):
         c = c / (65535.0 if mx > 255.0 else 255.0)
     return np.clip(c, 0.0, 1.0)
 
-def _ply_bytes(fields, n, faces=None, comments=()):
-    """Build a binary little-endian PLY from ``[(name, ply_type, dtype, column)]`` and optional faces (F, 3)."""
-    dt = np.dtype([(name, "<" + dtype) for name, _, dtype, _ in fields])
-    rec = np.empty(n, dtype=dt)
-    for name, _, _, col in fields:
+
+def _write_ply(tmp, fields, n, faces=None):
+    """A binary little-endian PLY of ``[(name, dtype, column)]`` vertex properties and optional (F, 3) faces,
+    through plyfile; the faces' bytes packed here (plyfile writes lists record by record: see the module notes)."""
+    rec = np.empty(n, dtype=[(name, "<" + dtype) for name, dtype, _ in fields])
+    for name, _, col in fields:
         rec[name] = col
-    lines = ["ply", "format binary_little_endian 1.0", "comment written by scanmend"]
-    lines += [f"comment {c}" for c in comments]
-    lines.append(f"element vertex {n}")
-    lines += [f"property {ptype} {name}" for name, ptype, _, _ in fields]
-    parts = []
-    if faces is not None:
-        lines += [f"element face {len(faces)}", "property list uchar int vertex_indices"]
-        frec = np.empty(len(faces), dtype=np.dtype([("n", "u1"), ("v", "<i4", (3,))]))
-        frec["n"] = 3
-        frec["v"] = faces
-        parts.append(frec.tobytes())
-    lines.append("end_header")
-    return ("\n".join(lines) + "\n").encode("ascii") + rec.tobytes() + b"".join(parts)
+    elements = [PlyElement.describe(rec, "vertex")]
+    if faces is None:
+        PlyData(elements, byte_order="<", comments=["written by scanmend"]).write(str(tmp))
+        return
+    tri = np.empty(len(faces), dtype=[("vertex_indices", "<i4", (3,))])
+    elements.append(PlyElement.describe(tri, "face", len_types={"vertex_indices": "u1"}))
+    header = PlyData(elements, byte_order="<", comments=["written by scanmend"]).header
+    packed = np.empty(len(faces), dtype=[("n", "u1"), ("v", "<i4", (3,))])
+    packed["n"] = 3
+    packed["v"] = faces
+    with open(tmp, "wb") as fh:
+        fh.write(header.encode("ascii") + b"\n")
+        fh.write(rec.data)
+        fh.write(packed.data)
+
 
 def write_points_ply(path, points, *, colors=None, normals=None, intensity=None, synthetic=None,
                      protect: Iterable = ()) -> Path:
@@ -341,16 +395,15 @@ def write_points_ply(path, points, *, colors=None, normals=None, intensity=None,
     path = Path(path)
     p = _as_points(path, points)
     n = len(p)
-    fields = [("x", "double", "f8", p[:, 0]), ("y", "double", "f8", p[:, 1]), ("z", "double", "f8", p[:, 2])]
+    fields = [("x", "f8", p[:, 0]), ("y", "f8", p[:, 1]), ("z", "f8", p[:, 2])]
     if normals is not None:
         nr = _as_attr(path, "normals", normals, n, 3).astype(np.float32)
-        fields += [(k, "float", "f4", nr[:, i]) for i, k in enumerate(("nx", "ny", "nz"))]
+        fields += [(k, "f4", nr[:, i]) for i, k in enumerate(("nx", "ny", "nz"))]
     if colors is not None:
         c = _colors_u(path, _as_attr(path, "colors", colors, n, 3), 255.0).astype(np.uint8)
-        fields += [(k, "uchar", "u1", c[:, i]) for i, k in enumerate(("red", "green", "blue"))]
+        fields += [(k, "u1", c[:, i]) for i, k in enumerate(("red", "green", "blue"))]
     if intensity is not None:
-        fields.append(("intensity", "float", "f4", _as_attr(path, "intensity", intensity, n, 0).astype(np.float32)))
+        fields.append(("intensity", "f4", _as_attr(path, "intensity", intensity, n, 0).astype(np.float32)))
     if synthetic is not None:
-        fields.append(("synthetic", "uchar", "u1", _as_attr(path, "synthetic", synthetic, n, 0).astype(np.uint8)))
-    data = _ply_bytes(fields, n)
-    return atomic_write(path, lambda tmp: tmp.write_bytes(data), protect=protect)
+        fields.append(("synthetic", "u1", _as_attr(path, "synthetic", synthetic, n, 0).astype(np.uint8)))
+    return atomic_write(path, lambda tmp: _write_ply(tmp, fields, n), protect=protect)

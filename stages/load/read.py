@@ -12,7 +12,7 @@ from stages.types import Scan
 from .e57 import _read_e57
 from .errors import _MIN_POINTS, ScanReadError
 from .las import _read_las
-from .meshes import _read_mesh_o3d
+from .meshes import _read_mesh_o3d, _read_obj
 from .open3d_io import _read_cloud_o3d
 from .ply import _read_ply
 
@@ -78,6 +78,8 @@ def read_scan(path) -> Scan:
         fields = _read_las(path)
     elif ext == ".e57":
         fields = _read_e57(path)
+    elif ext == ".obj":
+        fields = _read_obj(path)
     elif ext in _MESH_EXTENSIONS:
         fields = _read_mesh_o3d(path, merge_duplicates=(ext == ".stl"))
     else:  # .pcd .xyz .pts
@@ -113,4 +115,5 @@ def _finish(path, fmt, fields) -> Scan:
         if a is not None:
             a = np.asarray(a).reshape(-1).astype(dtype)
             out[name] = a if len(a) == n else None
-    return Scan(points=pts, faces=faces, source=path, format=fmt, las=fields.get("las"), **out)
+    return Scan(points=pts, faces=faces, source=path, format=fmt, las=fields.get("las"),
+                warnings=tuple(fields.get("warnings", ())), **out)

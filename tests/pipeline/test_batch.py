@@ -101,7 +101,8 @@ def test_mirror_bad_scan_summary_manifest(tmp_path, scheduler):
     assert res.exit_code == 1, res.output
     assert res.stdout.strip().splitlines()[-1] == "3 repaired, 1 failed, 0 skipped"
     errors = [l for l in res.stderr.splitlines() if "error" in l]
-    assert errors == ["scanmend: error: sub/bad.ply: bad PLY header (cannot parse 'this is not a header')"]
+    assert errors == ["scanmend: error: sub/bad.ply: bad PLY header (line 2, 'this is not a header': expected one "
+                      "of {format, comment, obj_info})"]
     assert "Traceback" not in res.output
     # stderr is not a terminal: one log line per scan
     assert sorted(l.split("] ")[1].split(":")[0] for l in res.stderr.splitlines() if ": repaired: " in l) == \

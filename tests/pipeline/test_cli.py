@@ -39,8 +39,13 @@ def test_inspect_table_json_and_png(runner, dome_ply, tmp_path):
     assert f"{dome_ply}: " in res.stdout and "3 hole(s)" in res.stdout
     data = json.loads(run(runner, "inspect", dome_ply, "--json").stdout)
     assert len(data["holes"]) == 3 and data["points"] > 20000
-    centroids = sorted(tuple(np.round(h["centroid"][:2], 1)) for h in data["holes"])
-    assert centroids == [(0.3, 0.4), (0.8, 0.8), (1.2, 0.3)] or len(centroids) == 3
+    # the holes are conftest.dome_scan's discs (centre, radius): each found at its centre (measured within 0.16
+    # of a cell, 0.0036), its area that of the disc's fully emptied cells (measured 0.75-0.93 of the disc's)
+    discs = [(0.35, 0.4, 0.1), (0.8, 0.8, 0.2), (1.2, 0.35, 0.08)]
+    found = sorted(data["holes"], key=lambda h: h["centroid"][0])
+    for (cx, cy, r), h in zip(discs, found):
+        assert np.hypot(h["centroid"][0] - cx, h["centroid"][1] - cy) < 0.3 * data["cell_size"], (cx, cy, h)
+        assert 0.6 * np.pi * r**2 < h["area"] < np.pi * r**2, (r, h["area"])
     png = tmp_path / "map.png"
     assert run(runner, "inspect", dome_ply, "--png", png).exit_code == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

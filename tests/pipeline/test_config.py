@@ -67,6 +67,11 @@ def test_missing_kinds_get_defaults_and_settings_apply(tmp_path):
     assert pipe["fill"].name == "fill.biharmonic"
     with pytest.raises(ConfigError, match=r"^setting 'detetc.x': no stage 'detetc' in the pipeline \(did you mean 'detect'\?\)$"):
         build_pipeline([], settings={"detetc.x": 1})
+    # found by the fuzzer: a table as a stage's type raised an internal TypeError
+    for value in ({"a": 1}, "fill.auto"):
+        with pytest.raises(ConfigError, match=r"^setting 'detect.type': a stage's type cannot be set \(use a config "
+                                              r"file, or --method for the fill\)$"):
+            build_pipeline([], settings={"detect.type": value})
 
 
 def test_method_override():

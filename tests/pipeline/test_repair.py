@@ -135,6 +135,41 @@ def test_outputs_read_back_by_open3d_and_pymeshlab(tmp_path):
     assert {p.stat().st_mode & 0o777 for p in tmp_path.iterdir()} <= {0o644, 0o664, 0o666}
 
 
+def errors_per_hole(res, truth):
+    """{hole id: RMSE of the hole's new points against ``truth(x, y)`` (scan coordinates)}."""
+    field, n = res.field, int((res.scan.synthetic == 0).sum())
+    new = res.scan.points[n:]
+    local = field.frame.to_local(new)
+    owner = np.zeros(field.shape, dtype=np.int64)
+    for h in res.holes:
+        owner[h.window][h.mask] = h.id
+    ix = np.floor((local[:, 0] - field.grid_origin[0]) / field.cell_size).astype(np.int64)
+    iy = np.floor((local[:, 1] - field.grid_origin[1]) / field.cell_size).astype(np.int64)
+    of = owner[iy, ix]
+    e = new[:, 2] - truth(new[:, 0], new[:, 1])
+    return {int(i): float(np.sqrt(np.mean(e[of == i] ** 2))) for i in np.unique(of)}
+
+
+# Per sample: the holes filled, in decreasing size (cells), each with a bound on its RMSE against the true surface
+# (make_samples.SYNTHETIC) that a flat fill at the ring's mean, the ring's least-squares plane and a ring quadric
+# fail (measured below, scan units; noise sigma 0.061 mm / 0.1 m), or for a real scan, how many holes are filled.
+SAMPLE_BOUNDS = {
+    # the paper's disc and the L-shape, one hole (the L's bar reaches (33, 62) mm, inside the disc of radius 22.5
+    # about (50, 50)): fill.auto (biharmonic)
+    # 0.49; ring quadric 1.01, ring plane 1.77, flat 2.16
+    "franke_mm.ply": [(1428, 0.7)],
+    # H5 disc (powell_sabin 1.61; quadric 9.53, plane 12.47, flat 12.62), L-shape (rbf 0.026; quadric 0.52, plane
+    # 1.60, flat 2.96), ellipse (rbf 0.056; quadric 0.22, plane 1.29, flat 1.99), and two 1-cell gaps of the
+    # sampling where the bound is the noise's 3 sigma (biharmonic 0.149 / 0.119; quadric 0.027 / 0.37, plane 0.15 /
+    # 2.40, flat 0.61 / 1.85: the data's noise, not the fill, decides there)
+    "nielson_georef.las": [(512, 3.0), (163, 0.2), (106, 0.15), (1, 0.3), (1, 0.3)],
+    # real scans, no truth: 21 of 51 filled (30 have no mesh boundary loop around them: left unmeshed, skipped),
+    # 34 of 37 (3 not 2.5D)
+    "face000.ply": 21,
+    "motorcycle_disp.ply": 34,
+}
+
+
 @pytest.mark.parametrize("name", ["franke_mm.ply", "face000.ply", "motorcycle_disp.ply", "nielson_georef.las"])
 def test_sample_scans_repair(name):
     src = SAMPLES / name
@@ -144,6 +179,25 @@ def test_sample_scans_repair(name):
     assert statuses <= {"filled", "skipped"}
     assert np.isfinite(res.scan.points).all()
     assert edge_manifold(res.scan.faces)
+    filled = [h for h in res.report["holes"] if h["status"] == "filled"]
+    want = SAMPLE_BOUNDS[name]
+    if isinstance(want, int):
+        assert len(filled) >= want and res.report["points_added"] > 0, len(filled)
+        return
+    from tests.sample_scans.test_sample_scans import _make_samples, tf
+
+    spec = {s["name"]: s for s in _make_samples().SYNTHETIC}[name]
+    fn, (x0, y0), side = tf.FUNCTIONS[spec["fn"]], spec["xyoff"], spec["side"]
+
+    def truth(x, y):
+        return spec["zscale"] * fn((x - x0) / side, (y - y0) / side) + spec["zoff"]
+
+    assert len(filled) == len(res.report["holes"])  # every hole of a synthetic sample is filled
+    errors = errors_per_hole(res, truth)
+    got = sorted(((h["cells"], errors[h["id"]]) for h in filled), key=lambda c: -c[0])
+    assert [c for c, _ in got] == [c for c, _ in want], got
+    for (cells, err), (_, bound) in zip(got, want):
+        assert err < bound, (cells, err, bound)
 
 
 def test_georeferenced_scan_fills_like_the_unshifted_one():

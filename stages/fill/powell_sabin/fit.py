@@ -545,7 +545,8 @@ class PSSurface:
 
 
 CONSTRAINED_KNOTS = 700  # knots of H* at most for a fill with an area or curvature constraint (see fill_hole_ps);
-# dome holes with area = auto: 267 knots 5.6 s, 461 knots 8.7 s, 695 knots 15.5 s (IPOPT; Newton 4.2 / 7.7 / 24.9 s)
+# the seconds of area = auto fills at knot counts around it, IPOPT and Newton: benchmarks/bench_ps.py writes them into
+# benchmarks/results/ps.md ("Constrained fills of larger holes: the knot limit")
 
 
 def _auto_m(ring_u, hole_bounds_u):
@@ -610,7 +611,7 @@ def fill_hole_ps(ring_xy, ring_z, region, *, m="auto", tau=(1e-4, 1e-5), lambda0
         local domain ``info["params"]["domain"]``.
     info : dict
         ``{"params": {"m", "h", "tau", "lambda0", "domain", "n_ring", "n_ring_used", "n_unknowns"}, "target": {},
-        "achieved": {"area": graph area over H* in units²}, "hole_triangles": (T, 3, 2) caller coordinates,
+        "achieved": {"area_hstar": graph area over H* in units²}, "hole_triangles": (T, 3, 2) caller coordinates,
         "note": None or why a target was not applied}``.
 
     Raises
@@ -701,7 +702,7 @@ def fill_hole_ps(ring_xy, ring_z, region, *, m="auto", tau=(1e-4, 1e-5), lambda0
                    "n_ring": int(len(ring_xy)), "n_ring_used": int(res.n_data_used),
                    "n_unknowns": int(res.n_unknowns)},
         "target": {},
-        "achieved": {"area": float(area)},
+        "achieved": {"area_hstar": float(area)},
         "hole_triangles": res.hole_triangles * side + origin,
         "note": note,
     }
@@ -710,7 +711,6 @@ def fill_hole_ps(ring_xy, ring_z, region, *, m="auto", tau=(1e-4, 1e-5), lambda0
         info["target"] = {"area_hstar": None if res.area_target is None else float(res.area_target * side**2),
                           "curvature": [{"point": back(c["point"]), "K": c["K"] / side} for c in res.curvature_info]}
         info["achieved"].update({
-            "area_hstar": float(area),
             "net_area": float(res.net_area() * side**2) if res.area_target is not None else None,
             "curvature": [{"point": back(c["point"]), "K": c["achieved"] / side, "piece": c["piece"],
                            "pieces": {str(k): v / side for k, v in c["pieces"].items()}} for c in res.curvature_info]})

@@ -33,7 +33,42 @@ def test_registered():
     assert "fill.auto" in STAGES
 
 
-def test_picks_sensible_method_and_reports_candidates(found):
+def spike(x, y):
+    """A tilt and a narrow bump (a post, a rock) just outside the hole's rim at (0.75, 0.6)."""
+    return 0.2 * x + 0.3 * np.exp(-((x - 0.75) ** 2 + (y - 0.6) ** 2) / 0.0004)
+
+
+@pytest.fixture(scope="module")
+def found_spike():
+    scan = make_scan(spike, [(0.6, 0.6, 0.12)], n=100, spacing=0.01, noise=0.001)
+    return inspect(scan, resolve_pipeline(None, settings={"project.frame": "z"}))
+
+
+def _truth_rmse_of(found, surface, hole, f):
+    """RMSE of ``surface`` at the hole's cell centres against ``f`` (frame z: local = scan less the origin)."""
+    rows, cols = hole.window
+    iy, ix = np.nonzero(hole.mask)
+    xy = found.field.cell_centers(iy + rows.start, ix + cols.start)
+    o = found.field.frame.origin
+    return float(np.sqrt(np.mean((surface(xy) - (f(xy[:, 0] + o[0], xy[:, 1] + o[1]) - o[2])) ** 2)))
+
+
+# per case: the true surface, the candidate the truth prefers and the measured CV errors (biharmonic, rbf)
+PICK_CASES = {
+    # smooth: true errors rbf 0.00051, biharmonic 0.00112 (ring quadric 0.00104, ring plane 0.0061, flat 0.022)
+    "found": (smooth, "rbf", {"biharmonic": 0.00181, "rbf": 0.00058}),
+    # a bump at the rim: the RBF rings (true error 0.250), the biharmonic does not (0.0174). Neither beats the
+    # ring's plane (0.0057) or a flat fill (0.0128) here, so no accuracy bound: the test is the choice
+    "found_spike": (spike, "biharmonic", {"biharmonic": 0.00967, "rbf": 0.01937}),
+}
+
+
+@pytest.mark.parametrize("case", sorted(PICK_CASES))
+def test_picks_sensible_method_and_reports_candidates(request, case):
+    """Cases where the candidates' true errors differ clearly (2.2x and 14x), one each way: an auto that always
+    takes the same candidate fails one of them."""
+    found = request.getfixturevalue(case)
+    f, best, cv = PICK_CASES[case]
     big = max(found.holes, key=lambda h: h.cells)
     stage = FillAuto(candidates=["biharmonic", "rbf"])
     patch = stage.run(found.scan, found.field, big)
@@ -41,16 +76,20 @@ def test_picks_sensible_method_and_reports_candidates(found):
     p = patch.params
     assert p["reason"] == "cross-validation"
     assert set(p["cv_rmse"]) == {"biharmonic", "rbf"}
-    assert all(v is not None and 0 < v < 0.05 for v in p["cv_rmse"].values())
+    for k, v in p["cv_rmse"].items():  # the measured values, not just their order
+        assert 0.5 * cv[k] < v < 2 * cv[k], (k, v)
     assert p["candidate"] == min(p["cv_rmse"], key=p["cv_rmse"].get)
     assert p["method"] == CANDIDATES[p["candidate"]][0]
     assert len(p["problems"]) >= 1 and len(patch.extra["auto_cv"]["rbf"]) == len(p["problems"])
-    # the chosen fill is near the better of the two candidates on the truth (the CV sees copies of the hole
-    # elsewhere, not the hole itself: on this smooth case both are within 2.5x of each other)
-    errs = {k: _truth_rmse(found, STAGES[CANDIDATES[k][0]](**CANDIDATES[k][1]).run(found.scan, found.field, big), big)
+    # the choice against the truth: each candidate alone, on the hole itself (which the CV never sees)
+    errs = {k: _truth_rmse_of(found, STAGES[CANDIDATES[k][0]](**CANDIDATES[k][1]).run(found.scan, found.field,
+                                                                                        big).surface, big, f)
             for k in ("biharmonic", "rbf")}
-    assert _truth_rmse(found, patch, big) <= 2.5 * min(errs.values())
-    assert _truth_rmse(found, patch, big) < 0.01
+    assert min(errs, key=errs.get) == best and max(errs.values()) > 2 * min(errs.values()), errs  # a clear case
+    assert p["candidate"] == best
+    assert _truth_rmse_of(found, patch.surface, big, f) == pytest.approx(errs[best], rel=1e-9)
+    if case == "found":
+        assert _truth_rmse_of(found, patch.surface, big, f) < 0.0008  # the crude fills: see PICK_CASES
 
 
 def test_blend_surface_is_convex_combination():
@@ -80,10 +119,35 @@ def test_pseudo_hole_ring_excludes_held_out(found):
 
 def test_in_pipeline_report(found):
     import pipeline
+    from stages.fill.contract import hole_region, rim_plane, ring_points
+    from tests.stages.fill.test_contract import midpoint_measures
 
     res = pipeline.repair(found.scan, method="fill.auto", settings={"project.frame": "z"})
-    entries = [h for h in res.report["holes"] if h["status"] == "filled"]
-    assert entries and all(h["method"] == "fill.auto" and "cv_rmse" in h["params"] for h in entries)
+    holes = {h.id: h for h in res.holes}
+    assert [h["status"] for h in res.report["holes"]] == ["filled"] * 2 and len(res.patches) == 2
+    for h, patch in zip(res.report["holes"], res.patches):
+        hole, p = holes[h["id"]], h["params"]
+        assert h["method"] == "fill.auto" and h["id"] == patch.hole_id
+        if hole.cells <= 12:  # the small hole: no cross-validation
+            assert p["reason"] == "tiny hole" and p["candidate"] == "biharmonic" and p["cv_rmse"] == {}
+        else:  # the big one: the candidate of least CV error (measured: rbf 0.00058, biharmonic 0.0018, ...)
+            assert p["reason"] == "cross-validation" and len(p["cv_rmse"]) == 4
+            scores = {k: v for k, v in p["cv_rmse"].items() if v is not None}
+            assert p["candidate"] == min(scores, key=scores.get)
+        name, opts = CANDIDATES[p["candidate"]]
+        assert p["method"] == name
+        # the fill reported is that candidate's own, its target too
+        alone = STAGES[name](**opts).run(found.scan, res.field, hole)
+        assert np.array_equal(patch.heights, alone.heights)
+        assert h["target"] == alone.target
+        if (h["target"] or {}).get("volume") is not None:
+            assert h["achieved"]["volume"] == pytest.approx(h["target"]["volume"], rel=1e-3)
+        # and the achieved measures are the patch's (midpoint rule: measured 2e-4 on the 1-cell hole's volume of
+        # 1.6e-6, 4e-5 on the big one's, 6e-6 at most on the areas, relative)
+        volume, area = midpoint_measures(patch.surface, hole_region(res.field, hole),
+                                         rim_plane(ring_points(found.scan, res.field, hole)))
+        assert h["achieved"]["volume"] == pytest.approx(volume, rel=5e-4)
+        assert h["achieved"]["area"] == pytest.approx(area, rel=1e-4)
 
 
 @pytest.mark.parametrize("value, message", [
@@ -113,3 +177,29 @@ def test_invalid_folds_and_tiny():
     with pytest.raises(StageError) as err:
         FillAuto(fold=2)
     assert str(err.value).startswith("fill.auto: unknown option 'fold'")
+
+
+@pytest.mark.parametrize("blend", [False, True])
+def test_best_candidate_failing_on_the_real_hole_is_a_fallback_with_its_error(found, monkeypatch, blend):
+    """rbf cross-validates 3x better than biharmonic here (0.00058 against 0.0018), then raises on the real hole:
+    biharmonic fills it and the report says so, as the fill contract does for any method that fails."""
+    big = max(found.holes, key=lambda h: h.cells)
+    rbf = STAGES["fill.rbf_tension"]
+    real_fill = rbf.fill
+
+    def fails_on_the_real_hole(self, scan, field, hole):
+        if hole is big:
+            raise np.linalg.LinAlgError("Matrix is singular")
+        return real_fill(self, scan, field, hole)
+
+    monkeypatch.setattr(rbf, "fill", fails_on_the_real_hole)
+    patch = FillAuto(candidates=["biharmonic", "rbf"], blend=blend).run(found.scan, found.field, big)
+    p = patch.params
+    assert p["cv_rmse"]["rbf"] < p["cv_rmse"]["biharmonic"] / 2  # rbf was the choice
+    assert patch.status == "fallback" and p["candidate"] == "biharmonic" and p["method"] == "fill.biharmonic"
+    failure = "fill.rbf_tension (candidate rbf) failed: LinAlgError: Matrix is singular"
+    assert patch.reason.endswith(f"{failure}; filled by candidate biharmonic, the next best")
+    if patch.reason != f"{failure}; filled by candidate biharmonic, the next best":  # a blend was tried first
+        assert blend and patch.reason.startswith("blend of ") and "failed: LinAlgError: Matrix is singular" in \
+            patch.reason.split(";")[0]
+    assert _truth_rmse(found, patch, big) < 0.003  # measured: biharmonic 0.0011; ring plane 0.0061, flat 0.022

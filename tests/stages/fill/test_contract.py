@@ -75,11 +75,32 @@ def test_biharmonic_failure_is_failed_not_fatal(case, monkeypatch):
     assert patch.status == "failed" and patch.reason == "MemoryError" and patch.surface is None
 
 
+def midpoint_measures(surface, region, plane, n=10):
+    """Volume between ``surface`` and ``plane`` (a, b, c) and area of its graph over the region's cells: an n x n
+    midpoint rule per cell, slopes by central differences of the values (not the contract's Gauss rule and the
+    surface's own gradient)."""
+    h = region.cell_size
+    u = (np.arange(n) + 0.5) / n - 0.5
+    pts = (region.cell_centers[:, None, :] + h * np.stack(np.meshgrid(u, u), -1).reshape(1, -1, 2)).reshape(-1, 2)
+    w = h * h / n**2
+    volume = np.sum(surface(pts) - (plane[0] + plane[1] * pts[:, 0] + plane[2] * pts[:, 1])) * w
+    e = 1e-6 * h
+    gx = (surface(pts + [e, 0]) - surface(pts - [e, 0])) / (2 * e)
+    gy = (surface(pts + [0, e]) - surface(pts - [0, e])) / (2 * e)
+    return float(volume), float(np.sum(np.sqrt(1 + gx**2 + gy**2)) * w)
+
+
 def test_achieved_volume_and_area_are_measured(case):
+    from stages.fill.contract import rim_plane, ring_points
+
     scan, field, hole = case
     patch = FillBiharmonic().run(scan, field, hole)
     assert set(patch.achieved) >= {"volume", "area"}
     assert patch.achieved["area"] >= hole.area  # a graph's area is at least its footprint's
+    # the measures are the patch's, above the ring's least-squares plane (measured 4e-5 / 1e-5 relative)
+    volume, area = midpoint_measures(patch.surface, hole_region(field, hole), rim_plane(ring_points(scan, field, hole)))
+    assert patch.achieved["volume"] == pytest.approx(volume, rel=5e-4)
+    assert patch.achieved["area"] == pytest.approx(area, rel=1e-4)
     assert patch.seconds > 0
 
 

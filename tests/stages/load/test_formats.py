@@ -471,15 +471,40 @@ def test_extension_case_insensitive(tmp_path):
     assert read_scan(f).format == "ply"
 
 
-@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0, reason="root can read a chmod 000 file")
-def test_permission_denied(tmp_path):
+def deny_open(monkeypatch, path):
+    """Make every open() of ``path`` raise PermissionError (EACCES), as it does for a chmod 000 file unless one is
+    root (or for root on a root-squashed mount): the unreadable case, testable whoever runs the tests. Other paths
+    and file descriptors open as usual."""
+    import builtins
+    import errno
+    import io
+
+    real_open, locked = builtins.open, Path(path).resolve()
+
+    def guarded(file, *args, **kwargs):
+        if isinstance(file, (str, bytes, os.PathLike)) and Path(os.fsdecode(file)).resolve() == locked:
+            raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), os.fsdecode(file))
+        return real_open(file, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "open", guarded)
+    monkeypatch.setattr(io, "open", guarded)
+
+
+def test_permission_denied(tmp_path, monkeypatch):
     f = tmp_path / "locked.ply"
     write_points_ply(f, _cloud(5))
-    f.chmod(0)
-    try:
-        assert _read_error(f) == _msg(f, "permission denied")
-    finally:
-        f.chmod(0o644)
+    if not (hasattr(os, "geteuid") and os.geteuid() == 0):  # root reads a chmod 000 file
+        f.chmod(0)
+        try:
+            assert _read_error(f) == _msg(f, "permission denied")
+        finally:
+            f.chmod(0o644)
+    # whoever runs this: os.access says yes (as for root), the open call is refused
+    assert os.access(f, os.R_OK)
+    deny_open(monkeypatch, f)
+    with pytest.raises(PermissionError):
+        open(f, "rb")
+    assert _read_error(f) == _msg(f, "permission denied")
 
 
 def test_random_bytes(tmp_path):
@@ -721,3 +746,38 @@ def test_bad_files_print_nothing(tmp_path, capfd):
             read_scan(f)
     out, err = capfd.readouterr()
     assert out == "" and err == ""
+
+
+def _pcd_with_intensity(path, n=50):
+    rng = np.random.default_rng(3)
+    p = rng.uniform(0, 1, (n, 3)).astype(np.float32)
+    inten = np.arange(n, dtype=np.float32)
+    lines = ["# .PCD v0.7", "VERSION 0.7", "FIELDS x y z intensity", "SIZE 4 4 4 4", "TYPE F F F F",
+             "COUNT 1 1 1 1", f"WIDTH {n}", "HEIGHT 1", "VIEWPOINT 0 0 0 1 0 0 0", f"POINTS {n}", "DATA ascii"]
+    lines += [" ".join(f"{v:.6f}" for v in row) + f" {i:.1f}" for row, i in zip(p, inten)]
+    path.write_text("\n".join(lines) + "\n")
+    return p, inten
+
+
+def test_pcd_intensity_is_kept_or_its_loss_reported(tmp_path, monkeypatch):
+    """The tensor reader keeps PCD intensity; when it fails the scan carries a warning that reaches the report,
+    where the loss used to be silent."""
+    from pipeline.runner import inspect, resolve_pipeline
+
+    f = tmp_path / "i.pcd"
+    p, inten = _pcd_with_intensity(f)
+    s = read_scan(f)
+    np.testing.assert_array_equal(s.intensity, inten)
+    assert s.warnings == ()
+    o3d = open3d_io._open3d()
+
+    def broken(path):
+        raise RuntimeError("[Open3D Error] cannot parse\nmore lines")
+
+    monkeypatch.setattr(o3d.t.io, "read_point_cloud", broken)
+    s = read_scan(f)
+    assert s.intensity is None and s.n_points == len(p)
+    assert s.warnings == ("intensity not read: open3d's tensor reader failed ([Open3D Error] cannot parse more "
+                          "lines); the outputs have none",)
+    found = inspect(f, resolve_pipeline(None))
+    assert found.warnings[0] == f"{f}: {s.warnings[0]}"

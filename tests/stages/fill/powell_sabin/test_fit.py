@@ -74,13 +74,51 @@ def test_paper_exact_areas_over_hstar(m, a1, a2):
     assert np.floor(A2 * 1e4) / 1e4 == pytest.approx(a2, abs=1e-12)
 
 
-def test_paper_fill_reference_numbers():
-    # prototype numbers of the design notes (grid data, w = (1,1,1)): A(C¹ fill of h1) = 0.6281 (T⁵) / 0.4270 (T⁹)
-    assert round(fit_powell_sabin(GRID, franke(GRID), DISK, m=5).area(), 4) == 0.6281
-    assert round(fit_powell_sabin(GRID, franke(GRID), DISK, m=9).area(), 4) == 0.4270
-    r = fit_powell_sabin(GRID, semisphere(GRID), DISK, m=9)
-    K = r.spline.mean_curvature_pieces((0.5, 0.5))
-    assert len(K) == 4 and all(round(k, 3) == -0.844 for k in K.values())
+def subdivided(tri, levels):
+    """Each triangle of ``tri`` (T, 3, 2) cut into 4**levels by its edge midpoints (blind to the PS split)."""
+    for _ in range(levels):
+        a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+        ab, bc, ca = (a + b) / 2, (b + c) / 2, (c + a) / 2
+        tri = np.concatenate([np.stack(t, axis=1) for t in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))])
+    return tri
+
+
+def fd_area_density(f, e=1e-6):
+    """sqrt(1 + |∇f|²) with ∇f by central differences of the values of ``f`` (not its own gradient)."""
+    def density(xy):
+        gx = (f(xy + [e, 0]) - f(xy - [e, 0])) / (2 * e)
+        gy = (f(xy + [0, e]) - f(xy - [0, e])) / (2 * e)
+        return np.sqrt(1 + gx**2 + gy**2)
+    return density
+
+
+def test_c1_fill_regression_values():
+    """This implementation's own numbers, pinned against regressions: the design notes' prototype (grid data P,
+    w = (1,1,1)) got the same, but the paper publishes none of them (no area of the C¹ fill; its curvature of the
+    C¹ fill, -0.731, is checked in test_paper_c1_fill_curvature_of_the_semisphere)."""
+    for m, want in ((5, 0.6281), (9, 0.4270)):
+        res = fit_powell_sabin(GRID, franke(GRID), DISK, m=m)
+        assert round(res.area(), 4) == want, m  # A(C¹ fill of h1) over H*
+        # the area is the patch's: a quadrature over H* cut blind to the PS split, slopes by central differences
+        # of the patch's values (measured relative differences 8e-6 / 3e-6, the kinks of the cut cells; the
+        # true area of h1 over H* is 0.58328 / 0.42601, 7 % / 0.2 % away)
+        ref = integrate_over_triangles(fd_area_density(res), subdivided(res.hole_triangles, 2), order=6)
+        assert abs(res.area() - ref) < 2e-5 * ref, (m, res.area(), ref)
+    # K(0.5, 0.5) of the C¹ fill of h2: for odd m four micro-triangles meet there (design notes, h)
+    for m, want in ((5, {0.036, 0.026}), (9, {-0.844})):
+        K = fit_powell_sabin(GRID, semisphere(GRID), DISK, m=m).spline.mean_curvature_pieces((0.5, 0.5))
+        assert len(K) == 4 and {round(k, 3) for k in K.values()} == want, (m, K)
+
+
+@pytest.mark.xfail(strict=True, reason="does not reproduce (design notes, appendix): the paper's Table 8 gives the "
+                   "C¹ filling of the semisphere K(0.5, 0.5) = -0.731; with the design notes' grid data P this fill "
+                   "gets +0.036 / +0.026 on T⁵ (-0.844 on T⁹). The paper does not state P or its τ scaling, on "
+                   "which K depends strongly; no defect of the code is known")
+def test_paper_c1_fill_curvature_of_the_semisphere():
+    """The paper's published number for the C¹ fill, to its printed 3 decimals (Table 8; the paper's own
+    exact areas over H* are test_paper_exact_areas_over_hstar)."""
+    K = fit_powell_sabin(GRID, semisphere(GRID), DISK, m=5).spline.mean_curvature_pieces((0.5, 0.5))
+    assert any(round(k, 3) == -0.731 for k in K.values()), K
 
 
 # ------------------------------------------------------------------ reproduction of quadratics
@@ -191,11 +229,37 @@ def test_affine_maps_in_alpha(franke9):
 
 
 def test_area_and_curvature_api(franke9):
+    """Each measure against an independent computation from the patch's values alone."""
     res = franke9
     assert abs(res.area() - res.area(order=30, subdiv=4)) < 1e-12 * res.area()
+    # area: quadrature over H* cut blind to the PS split, slopes by central differences (measured 2.7e-6 relative)
+    ref = integrate_over_triangles(fd_area_density(res), subdivided(res.hole_triangles, 2), order=6)
+    assert abs(res.area() - ref) < 1e-5 * ref, (res.area(), ref)
+    # derivatives at 20 random points of H* (inside a micro-triangle, where σ is one quadratic, so differences are
+    # exact but for rounding): measured 2e-10 (|∇σ| <= 2.2), 6e-10 (|∇²σ| <= 31), 2e-7 (|K| <= 17)
+    rng = np.random.default_rng(1)
+    tri = res.hole_triangles
+    pts = np.einsum("ka,kad->kd", rng.dirichlet([1, 1, 1], 20), tri[rng.integers(0, len(tri), 20)])
+    e = 1e-5
+    g = np.c_[(res(pts + [e, 0]) - res(pts - [e, 0])) / (2 * e), (res(pts + [0, e]) - res(pts - [0, e])) / (2 * e)]
+    assert res.gradient(pts).shape == (20, 2) and np.abs(res.gradient(pts) - g).max() < 1e-8
+    H = np.stack([(res.gradient(pts + [e, 0]) - res.gradient(pts - [e, 0])) / (2 * e),
+                  (res.gradient(pts + [0, e]) - res.gradient(pts - [0, e])) / (2 * e)], axis=1)
+    assert res.hessian(pts).shape == (20, 2, 2) and np.abs(res.hessian(pts) - H).max() < 1e-7
+    d = 1e-4  # second differences of the values, into the paper's formula for K
+    fxx = (res(pts + [d, 0]) - 2 * res(pts) + res(pts - [d, 0])) / d**2
+    fyy = (res(pts + [0, d]) - 2 * res(pts) + res(pts - [0, d])) / d**2
+    fxy = (res(pts + [d, d]) - res(pts + [d, -d]) - res(pts + [-d, d]) + res(pts - [d, d])) / (4 * d**2)
+    gx, gy = g.T
+    K = (fxx * (1 + gy**2) - 2 * gx * gy * fxy + fyy * (1 + gx**2)) / (2 * (1 + gx**2 + gy**2) ** 1.5)
+    assert res.mean_curvature(pts).shape == (20,) and np.abs(res.mean_curvature(pts) - K).max() < 1e-5
     assert res.mean_curvature(np.array([[0.5, 0.5]])).shape == (1,)
-    assert res.gradient(GRID[:7]).shape == (7, 2) and res.hessian(GRID[:7]).shape == (7, 2, 2)
-    assert res.fit(GRID[:3]).shape == (3,)
+    # s_f: the J₁ fit of the data outside H* (the whole reconstruction there), near h1 (measured rms 7.9e-4 and
+    # max 7.1e-3 against h1's range of 1.2; at the first three grid points 5.5e-4, 8.9e-5, 3.5e-4)
+    out = GRID[~res.hstar[res.space.locate(GRID)[0]]]
+    assert np.array_equal(res.fit(out), res(out))
+    assert np.sqrt(np.mean((res.fit(out) - franke(out)) ** 2)) < 2e-3
+    assert res.fit(GRID[:3]).shape == (3,) and np.abs(res.fit(GRID[:3]) - franke(GRID[:3])).max() < 2e-3
 
 
 def test_injected_space_is_used():
@@ -286,7 +350,7 @@ def test_fill_hole_ps_synthetic_surface():
         return np.sqrt(1 + gx**2 + gy**2)
 
     a_true = integrate_over_triangles(dens, tri, order=8)
-    assert abs(info["achieved"]["area"] - a_true) < 5e-3 * a_true
+    assert abs(info["achieved"]["area_hstar"] - a_true) < 5e-3 * a_true
 
 
 def test_fill_hole_ps_scale_equivariant():
@@ -297,7 +361,7 @@ def test_fill_hole_ps_scale_equivariant():
     s2, i2 = fill_hole_ps(ring_xy * k, ring_z * k, region_k, m=10)
     np.testing.assert_allclose(s2(hole_centres * k), k * s1(hole_centres), rtol=1e-8, atol=1e-8 * k)
     np.testing.assert_allclose(s2.gradient(hole_centres * k), s1.gradient(hole_centres), atol=1e-8)
-    np.testing.assert_allclose(i2["achieved"]["area"], k**2 * i1["achieved"]["area"], rtol=1e-10)
+    np.testing.assert_allclose(i2["achieved"]["area_hstar"], k**2 * i1["achieved"]["area_hstar"], rtol=1e-10)
     np.testing.assert_allclose(i2["hole_triangles"], k * i1["hole_triangles"], rtol=1e-10, atol=1e-9)
 
 

@@ -46,11 +46,29 @@ def test_stage_default_end_to_end(scan):
 
 
 def test_stage_area_auto_reports(scan):
+    from stages.fill.contract import hole_region, ring_points
+    from stages.fill.powell_sabin import fill_hole_ps
+    from stages.fill.powell_sabin.spline import integrate_over_triangles
+    from tests.stages.fill.powell_sabin.test_fit import fd_area_density, subdivided
+
     r = repair(scan, method="fill.powell_sabin", fill__area="auto")
-    e, _ = _hole(r)
+    e, patch = _hole(r)
     assert e["status"] == "filled"
-    assert e["target"]["area_hstar"] > 0 and e["achieved"]["area_hstar"] > 0 and e["achieved"]["net_area"] > 0
-    assert e["params"]["E_r"] is not None and e["params"]["elevation"] == 7
+    target = e["target"]["area_hstar"]
+    # the constraint is on the k = 7 elevated control nets: met exactly (measured 0 difference); the graph's area
+    # converges to it as O(1/(k + 2)) (measured 5.7e-5 below). Target 0.1684 (A^opt, the ring regression of the
+    # design notes, g), the C¹ fill without it 0.1496, the dome's own area over H* about 0.1516
+    assert e["achieved"]["net_area"] == pytest.approx(target, rel=1e-6) and e["params"]["elevation"] == 7
+    assert e["achieved"]["area_hstar"] == pytest.approx(target, rel=2e-3)
+    # the reported area over H* is the patch's: quadrature over H* (from the unconstrained fill of the same hole
+    # and m) cut blind to the PS split, slopes by central differences of the patch (measured 1e-7 relative)
+    hole = [h for h in r.holes if h.id == patch.hole_id][0]
+    ring, region = ring_points(scan, r.field, hole), hole_region(r.field, hole)
+    _, info = fill_hole_ps(ring[:, :2], ring[:, 2], region, m=e["params"]["m"])
+    ref = integrate_over_triangles(fd_area_density(patch.surface, e=1e-6 * r.field.cell_size),
+                                   subdivided(info["hole_triangles"], 2), order=6)
+    assert e["achieved"]["area_hstar"] == pytest.approx(ref, rel=1e-5)
+    assert e["params"]["E_r"] is not None and np.isfinite(e["params"]["E_r"]) and e["params"]["E_r"] >= 0
 
 
 def test_stage_curvature_reports(scan):
@@ -105,3 +123,25 @@ def test_stage_target_on_a_hole_without_interior_knot():
     assert e["reason"] == ("area/curvature target not applied: H* has no interior knot (the hole is smaller than a "
                            "macro triangle), C¹ fill from the ring alone")
     assert e["target"] == {} and e["params"]["n_unknowns"] == 0 and np.isfinite(patch.heights).all()
+
+
+def test_achieved_area_is_over_the_hole_cells_and_area_hstar_over_hstar(scan):
+    """``achieved.area`` is the graph's area over the hole cells (as for every method); the spline's own area over
+    H*, the larger set its area option targets, is ``area_hstar`` (it used to overwrite ``area``)."""
+    from stages.fill.contract import hole_region
+
+    r = repair(scan, method="fill.powell_sabin")
+    e, patch = _hole(r)
+    hole = [h for h in r.holes if h.id == patch.hole_id][0]
+    # independent: 6 x 6 midpoints per cell, slopes by central differences of the patch surface
+    c = hole_region(r.field, hole).cell_centers
+    h = r.field.cell_size
+    u = (np.arange(6) + 0.5) / 6 - 0.5
+    pts = (c[:, None, :] + h * np.stack(np.meshgrid(u, u), -1).reshape(1, -1, 2)).reshape(-1, 2)
+    d = 1e-4 * h
+    gx = (patch.surface(pts + [d, 0]) - patch.surface(pts - [d, 0])) / (2 * d)
+    gy = (patch.surface(pts + [0, d]) - patch.surface(pts - [0, d])) / (2 * d)
+    area = float(np.sum(np.sqrt(1 + gx**2 + gy**2)) * h * h / 36)
+    assert abs(e["achieved"]["area"] - area) < 1e-3 * area
+    assert e["achieved"]["area"] > hole.area  # the dome's slope: a graph is larger than its footprint
+    assert e["achieved"]["area_hstar"] > 1.05 * e["achieved"]["area"]  # H* holds the hole and its macro triangles

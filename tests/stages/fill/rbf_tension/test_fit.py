@@ -331,19 +331,47 @@ def test_fill_hole_rbf_smooth_surface(scale):
     assert err_a < 7e-2
 
 
-def test_fill_hole_rbf_dome_auto_volume_vs_none():
+def fine_volume(surf, reg, n=10):
+    """int of ``surf`` over the region's cells by an n x n midpoint rule per cell (not the region's Gauss rule)."""
+    h = reg.cell_size
+    u = (np.arange(n) + 0.5) / n - 0.5
+    pts = (reg.cell_centers[:, None, :] + h * np.stack(np.meshgrid(u, u), -1).reshape(1, -1, 2)).reshape(-1, 2)
+    return float(surf(pts).sum() * h * h / n**2)
+
+
+@pytest.fixture(scope="module")
+def dome_fills():
     xy, z, reg = make_ring_case(dome)
-    s_none, i_none = fill_hole_rbf(xy, z, reg, volume=None)
-    s_auto, i_auto = fill_hole_rbf(xy, z, reg, volume="auto")
+    return xy, z, reg, fill_hole_rbf(xy, z, reg, volume=None), fill_hole_rbf(xy, z, reg, volume="auto")
+
+
+def test_fill_hole_rbf_dome_auto_volume_vs_none(dome_fills):
+    """The ring only sees the dome's tails. Each fill beats the crude ones; volume="auto" meets its target."""
+    xy, z, reg, (s_none, i_none), (s_auto, i_auto) = dome_fills
     e_none, vtrue = in_hole_error(dome, s_none, reg, 1, 1)
     e_auto, _ = in_hole_error(dome, s_auto, reg, 1, 1)
-    # Measured (seed 0): none 0.50 (volume 0.534 vs true 0.493), auto 1.29 (target 0.358). "auto" does NOT beat
-    # "none" here: the ring only sees the dome's tails, whose paraboloid extrapolation underestimates the peak.
-    # Assert what was measured: the estimate is low, is met, and the unconstrained fill is the better one.
-    assert i_auto["target"]["volume"] < 0.8 * vtrue
+    # in_hole_error (rms / std of the truth in the hole) measured: none 0.503, auto 1.292; a ring quadric 1.124,
+    # the ring's least-squares plane 2.369, a flat fill at the ring's mean 2.369 (>= 1 for any constant)
+    assert e_none < 0.7
+    assert e_auto < 1.6  # a ring quadric passes this one: test_fill_hole_rbf_dome_auto_volume_beats_a_ring_quadric
+    # the target is the ring regression's (measured 0.3584, the true volume 0.4935), and it is met (5e-5 relative)
+    assert i_auto["target"]["volume"] == pytest.approx(ring_volume_estimate(xy, z, reg), rel=1e-12)
     assert i_auto["achieved"]["volume"] == pytest.approx(i_auto["target"]["volume"], rel=1e-3)
-    assert e_none < e_auto
-    assert e_none < 1.0  # measured 0.50
+    # the achieved volumes are the surfaces' (10 x 10 midpoint rule per cell: measured 3e-6 relative); without a
+    # target the fill's volume is its own (0.5338 against the true 0.4935)
+    for s, i in ((s_none, i_none), (s_auto, i_auto)):
+        assert i["achieved"]["volume"] == pytest.approx(fine_volume(s, reg), rel=3e-5)
+    assert i_none["target"]["volume"] is None
+    assert vtrue == pytest.approx(fine_volume(dome, reg), rel=3e-5)
+
+
+@pytest.mark.xfail(strict=True, reason="weakness of volume='auto' on a dome whose ring sees only its tails: the ring "
+                   "regression's target (0.358, true 0.4935) is about the ring quadric's own volume (0.359), and "
+                   "the fill that meets it (error 1.29) does worse than that quadric (1.12) and than no target (0.50)")
+def test_fill_hole_rbf_dome_auto_volume_beats_a_ring_quadric(dome_fills):
+    xy, z, reg, _, (s_auto, _) = dome_fills
+    e_auto, _ = in_hole_error(dome, s_auto, reg, 1, 1)
+    assert e_auto < 1.0  # measured 1.29; a ring quadric 1.124, ring plane and flat 2.369
 
 
 def test_fill_hole_rbf_prescribed_volume_is_met():

@@ -46,10 +46,31 @@ def test_prescribed_volume_is_met(scan):
 
 
 def test_auto_volume_is_reported(scan):
+    from stages.fill.contract import hole_region, rim_plane, ring_points
+    from stages.fill.rbf_tension import ring_volume_estimate
+    from tests.stages.fill.test_contract import midpoint_measures
+
     res = repair(scan, method="fill.rbf_tension", settings={"fill.volume": "auto"})
-    for h in res.report["holes"]:
-        assert h["status"] == "filled"
-        assert np.isfinite(h["target"]["volume"]) and np.isfinite(h["achieved"]["volume"])
+    holes = {h.id: h for h in res.holes}
+    assert len(res.report["holes"]) == len(res.patches) == 2
+    for h, patch in zip(res.report["holes"], res.patches):
+        assert h["status"] == "filled" and h["id"] == patch.hole_id
+        hole = holes[h["id"]]
+        ring, region = ring_points(scan, res.field, hole), hole_region(res.field, hole)
+        plane = rim_plane(ring)
+        # the target: the ring regression's volume, reported above the ring's plane (as every volume is)
+        qp, qw = region.quadrature()
+        under = float(qw @ (plane[0] + plane[1] * qp[:, 0] + plane[2] * qp[:, 1]))
+        assert h["target"]["volume"] == pytest.approx(ring_volume_estimate(ring[:, :2], ring[:, 2], region) - under,
+                                                      rel=1e-9)
+        # met: measured 2e-6 / 1.6e-5 relative (targets -1.03e-4 on the small hole, 8.37e-3 over the peak, whose
+        # true volume is 9.24e-3: the ring sees the dome's tails only)
+        assert h["achieved"]["volume"] == pytest.approx(h["target"]["volume"], rel=1e-3)
+        # and the achieved measures are the patch's (measured 8e-5 / 4e-5 relative on the volumes, 8e-6 at most on
+        # the areas)
+        volume, area = midpoint_measures(patch.surface, region, plane)
+        assert h["achieved"]["volume"] == pytest.approx(volume, rel=5e-4)
+        assert h["achieved"]["area"] == pytest.approx(area, rel=1e-4)
 
 
 def test_invalid_options():
@@ -59,3 +80,16 @@ def test_invalid_options():
         FillRBFTension(tau=0)
     with pytest.raises(StageError, match=r"^fill.rbf_tension: option 'volume' must be a number, got 'big' \(or \"none\"\)$"):
         FillRBFTension(volume="big")
+
+
+def test_skipped_cross_validation_is_in_the_report():
+    """A ring too small to hold points out (34 points, fewer than 60) takes the default tension and smoothing;
+    the report says so (it used to stay in Patch.extra, which the report does not export)."""
+    small = make_scan(dome, [(0.5, 0.5, 0.022)], n=100, spacing=0.01)
+    r = repair(small, method="fill.rbf_tension",
+               settings={"project.spacing_factor": 2.0, "detect.ring_width": 1, "project.frame": "z"})
+    [h] = r.report["holes"]
+    assert h["status"] == "filled"
+    assert h["reason"] == "cross-validation skipped (M=34 < 60 ring points): default tension and smoothing"
+    assert h["params"]["cv"] == "skipped: M=34 < 60 ring points"
+    assert h["params"]["tau_normalised"] == 0.3  # the kernel's default, as the report says

@@ -1,10 +1,14 @@
 import numpy as np
 import pytest
 
+import pipeline
+from pipeline.runner import inspect, resolve_pipeline
 from stages.base import StageError
 from stages.detect import Detect, find_holes
 from stages.project import Project
-from tests.conftest import dome, make_scan
+from stages.types import Scan
+from tests.conftest import SAMPLES, dome, make_scan
+from tests.stages.detect.clouds import Shape, poisson, scanlines
 
 
 def test_three_known_holes_with_their_areas(dome_scan):
@@ -89,3 +93,70 @@ def test_invalid_options():
         Detect(min_area=2, max_area=1)
     with pytest.raises(StageError, match=r"^detect: option 'ring_width' must be >= 1, got 0$"):
         Detect(ring_width=0)
+
+
+# --- holes told from sampling gaps (issue 14): random and scanline clouds with known holes ---------------------
+
+SHAPES = {
+    "poisson": [Shape("disc", (100.0, 100.0), (6.0,)), Shape("disc", (300.0, 250.0), (15.0,)),
+                Shape("ellipse", (250.0, 90.0), (25.0, 10.0), 0.5)],
+    "scanlines": [Shape("disc", (150.0, 100.0), (8.0,)), Shape("disc", (400.0, 200.0), (15.0,)),
+                  Shape("rect", (300.0, 120.0), (40.0, 20.0))],
+}
+
+
+def _cloud(kind):
+    shapes = SHAPES[kind]
+    if kind == "poisson":  # density 1: spacing 1
+        xy, _ = poisson(160_000, shapes, seed=5)
+    else:  # lines 5 apart, points 1 apart along them, two overlapping swaths
+        xy, _ = scanlines(shapes, seed=3, length=600.0, lines=50)
+    return Scan(points=np.c_[xy, 0.02 * xy[:, 0] + 3 * np.sin(xy[:, 1] / 60)]), shapes
+
+
+@pytest.mark.parametrize("kind", ["poisson", "scanlines"])
+def test_random_and_scanline_clouds_give_exactly_their_true_holes(kind):
+    scan, shapes = _cloud(kind)
+    found = inspect(scan, resolve_pipeline(None, settings={"project.frame": "z"}))
+    d = found.detection
+    assert d["gaps"] == "sampling" and d["false_rate"] == 1e-6 and d["found"] == 3 and d["below_cell"] == 0
+    assert len(found.holes) == len(shapes)
+    origin = found.field.frame.origin[:2]
+    for shape in shapes:
+        [hole] = [h for h in found.holes if shape.contains((h.centroid + origin)[None])[0]]
+        # measured hole / shape area: poisson 0.88 (r 6), 0.99 (r 15), 0.98 (ellipse); scanlines 0.73 (r 8: whole
+        # line segments are what the sampling resolves), 0.92 (r 15), 0.88 (rect)
+        assert 0.6 < hole.area / shape.area < 1.4, (shape, hole.area)
+    if kind == "poisson":  # the local sampling the report gives: density 1, spacing 1, threshold 2.36 spacings
+        assert abs(d["local_spacing_median"] - 1.0) < 0.05 and 2.0 < d["threshold_median"] < 2.8
+        assert not d["regular"]
+    else:
+        assert d["regular"] and d["anisotropy"] > 2  # measured 2.9
+    # every enclosed empty cell region, the rule for grid-like sampling, reads the sampling gaps as holes
+    # (measured 5596 and 263)
+    cells = inspect(scan, resolve_pipeline(None, settings={"project.frame": "z", "detect.gaps": "cells"}))
+    assert len(cells.holes) > 200
+
+
+def test_random_cloud_repair_adds_points_in_its_holes_only():
+    scan, shapes = _cloud("poisson")
+    res = pipeline.repair(scan, method="fill.biharmonic", settings={"project.frame": "z"})
+    assert [h["status"] for h in res.report["holes"]] == ["filled"] * 3
+    new = res.scan.points[res.scan.synthetic == 1]
+    inside = np.any([s.contains(new[:, :2]) for s in shapes], axis=0)
+    # measured 97.5 % inside; the others lie within a cell of a rim
+    assert inside.mean() > 0.95
+    grown = [Shape(s.kind, s.center, tuple(v + 2.0 * res.field.cell_size for v in s.size), s.angle) for s in shapes]
+    assert np.any([s.contains(new[:, :2]) for s in grown], axis=0).all()
+    # at the scan's own density (1 point per unit area): measured 1717 new points for 1611 units^2 of holes
+    assert 0.7 < len(new) / sum(s.area for s in shapes) < 1.3
+    assert res.report["detection"]["gaps"] == "sampling"
+
+
+def test_grid_like_samples_keep_the_cell_rule():
+    found = inspect(SAMPLES / "nielson_georef.las", resolve_pipeline(None))
+    assert found.detection["gaps"] == "cells" and found.detection["rule"].endswith("(auto: grid-like sampling)")
+    forced = inspect(SAMPLES / "nielson_georef.las", resolve_pipeline(None, settings={"detect.gaps": "sampling"}))
+    # the sampling rule drops the two one-cell chance gaps of this jittered grid and keeps its three holes
+    assert sorted(h.cells for h in found.holes) == [1, 1, 106, 163, 512]
+    assert sorted(h.cells for h in forced.holes) == [106, 163, 512]

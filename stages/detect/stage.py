@@ -1,15 +1,27 @@
-"""``detect``: holes are the connected empty regions of the height field inside the scan's footprint."""
+"""``detect``: holes are the empty regions inside the scan's footprint that the sampling does not explain.
+
+A point cloud's holes are found by its own sampling (:mod:`.sampling`): a place is in a hole when it lies
+farther from the scan than the local sampling leaves empty by chance (at most ``false_rate`` false holes per
+point), so the chance gaps of random, scanline or uneven sampling are not holes. A hole's cells are the empty
+cells of the height field (the fill's grid) whose centres lie in the detected region. A mesh's coverage is its
+faces: its holes are the connected empty regions of the height field not connected to its border
+(``gaps = "cells"``, which a cloud may ask for too).
+"""
 
 from __future__ import annotations
 
 import numpy as np
 from scipy import ndimage
 
-from .base import Option, Stage
-from .types import HeightField, Hole, Scan
-from .validate import integer, none_or, number
+from stages.base import Option, Stage
+from stages.types import HeightField, Hole, Scan
+from stages.validate import choice, integer, none_or, number
 
-__all__ = ["Detect", "find_holes"]
+from .sampling import detect_sampling_holes, grid_like
+
+__all__ = ["Detect", "find_holes", "sampling_labels"]
+
+_GAPS = ("auto", "sampling", "cells")
 
 _EIGHT = np.ones((3, 3), dtype=bool)
 
@@ -50,6 +62,61 @@ def find_holes(known, *, ring_width=3):
         windows.append((slice(max(rows.start - ring_width, 0), min(rows.stop + ring_width, ny)),
                         slice(max(cols.start - ring_width, 0), min(cols.stop + ring_width, nx))))
     return labels, windows
+
+
+def sampling_labels(field: HeightField, local_xy, *, ring_width=3, false_rate=1e-6, min_spacings=3.0):
+    """Label the holes of a point cloud's height field by its sampling.
+
+    Parameters
+    ----------
+    field : HeightField
+        The fill's grid.
+    local_xy : ndarray, shape (N, 2)
+        The scan's points in the field's local frame.
+    ring_width : int
+        Cells of known data around each hole that belong to its ring.
+    false_rate, min_spacings : float
+        As for :func:`~stages.detect.sampling.detect_sampling_holes`.
+
+    Returns
+    -------
+    labels : ndarray of int32, shape (ny, nx)
+        0 for data, chance gaps and outside; k >= 1 for the empty cells of hole k whose centres lie in the
+        detected region.
+    windows : list of (slice, slice)
+        Per hole: its bounding box grown by ``ring_width`` (clipped to the grid).
+    detection : dict
+        The detection's parameters (local spacing, threshold, ...) and ``below_cell``: the holes found that hold
+        no empty cell of the height field (smaller than a cell, they cannot be filled at this cell size).
+    """
+    det = detect_sampling_holes(local_xy, false_rate=false_rate, min_spacings=min_spacings)
+    ny, nx = field.shape
+    h = field.cell_size
+    jx = np.floor((field.grid_origin[0] + (np.arange(nx) + 0.5) * h - det.grid_origin[0]) / det.cell).astype(np.int64)
+    iy = np.floor((field.grid_origin[1] + (np.arange(ny) + 0.5) * h - det.grid_origin[1]) / det.cell).astype(np.int64)
+    okx = (jx >= 0) & (jx < det.shape[1])
+    oky = (iy >= 0) & (iy < det.shape[0])
+    labels = np.zeros((ny, nx), dtype=np.int32)
+    labels[np.ix_(oky, okx)] = det.labels[np.ix_(iy[oky], jx[okx])]
+    labels[field.known] = 0  # a cell holding points is data, whatever the fine grid says
+    # number the holes in the order of their first cell, row by row, as the cell rule does
+    flat = labels.ravel()
+    at = np.flatnonzero(flat)
+    first = np.full(det.n_holes + 1, flat.size, dtype=np.int64)
+    np.minimum.at(first, flat[at], at)
+    present = first < flat.size
+    present[0] = False
+    relabel = np.zeros(det.n_holes + 1, dtype=np.int32)
+    ids = np.flatnonzero(present)
+    relabel[ids[np.argsort(first[ids], kind="stable")]] = np.arange(1, len(ids) + 1, dtype=np.int32)
+    labels = relabel[labels]
+    windows = []
+    for rows, cols in ndimage.find_objects(labels):
+        windows.append((slice(max(rows.start - ring_width, 0), min(rows.stop + ring_width, ny)),
+                        slice(max(cols.start - ring_width, 0), min(cols.stop + ring_width, nx))))
+    detection = {"gaps": "sampling", **{k: v for k, v in det.summary().items() if k not in ("holes", "tail")},
+                 "found": int(det.n_holes), "below_cell": int(det.n_holes - present.sum())}
+    return labels, windows, detection
 
 
 def _points_by_cell(point_cell, wanted_cells):
@@ -97,8 +164,17 @@ def _folded_cells(field: HeightField, points, uniq, starts, idx):
 class Detect(Stage):
     name = "detect"
     kind = "detect"
-    help = "Find holes: connected empty regions of the height field not connected to its border."
+    help = ("Find holes: empty regions inside the footprint that the local sampling does not explain (the "
+            "chance gaps of random or scanline sampling are not holes).")
     options = (
+        Option("gaps", "auto", "how a cloud's holes are told from its sampling gaps: sampling (by the local "
+               "sampling's own chance gaps), cells (every enclosed empty cell region of the height field, as for "
+               "meshes) or auto (cells for grid-like sampling, sampling for random, scanline and other sampling)",
+               lambda v, *, name: choice(v, _GAPS, name=name)),
+        Option("false_rate", 1e-6, "with gaps = sampling: expected false holes per point",
+               lambda v, *, name: number(v, name=name, min=1e-12, max=1e-2)),
+        Option("min_spacings", 3.0, "with gaps = sampling: smallest hole, in local spacings across",
+               lambda v, *, name: number(v, name=name, min=0.0, max=100.0)),
         Option("min_area", None, "ignore holes smaller than this (scan units^2), or none",
                none_or(lambda v, *, name: number(v, name=name, min=0))),
         Option("max_area", None, "skip (report, do not fill) holes larger than this (scan units^2), or none",
@@ -118,11 +194,33 @@ class Detect(Stage):
             raise self.error(f"min_cells ({v['min_cells']}) is larger than max_cells ({v['max_cells']})")
 
     def run(self, scan: Scan, field: HeightField) -> list[Hole]:
+        return self.detect(scan, field)[0]
+
+    def detect(self, scan: Scan, field: HeightField) -> tuple[list[Hole], dict]:
+        """The holes, and the parameters the detection used (for the report)."""
         w = self["ring_width"]
         h = field.cell_size
-        labels, windows = find_holes(field.known, ring_width=w)
+        local_xy = field.frame.to_local(scan.points)[:, :2] if field.covered is None else None
+        gaps = self["gaps"]
+        if gaps == "auto" and local_xy is not None:
+            # chance gaps of a cell or more are rare on grid-like sampling, and the cell rule keeps each hole's
+            # empty cells whole there; random and scanline sampling leave them everywhere
+            gaps = "cells" if len(local_xy) < 3 or grid_like(local_xy) else "sampling"
+        if gaps == "sampling" and local_xy is not None:
+            try:
+                labels, windows, detection = sampling_labels(
+                    field, local_xy, ring_width=w,
+                    false_rate=self["false_rate"], min_spacings=self["min_spacings"])
+            except ValueError as err:
+                raise self.error(f"{scan.label}: {err}") from None
+        else:
+            labels, windows = find_holes(field.known, ring_width=w)
+            detection = {"gaps": "cells", "cell": float(h), "median_spacing": field.spacing, "found": len(windows),
+                         "rule": "an enclosed region of empty cells" + (
+                             " (auto: grid-like sampling)" if self["gaps"] == "auto" and local_xy is not None
+                             else " (a mesh: its faces cover the cells)" if local_xy is None else "")}
         if not windows:
-            return []
+            return [], detection
         cells_per_hole = np.bincount(labels.ravel())[1:]
         ny, nx = field.shape
         ring_masks = []
@@ -170,4 +268,4 @@ class Detect(Stage):
                 bbox=np.array([xy[:, 0].min() - h / 2, xy[:, 0].max() + h / 2,
                                xy[:, 1].min() - h / 2, xy[:, 1].max() + h / 2]),
                 ring_indices=np.sort(ring_idx), skip_reason=reason))
-        return holes
+        return holes, detection

@@ -1,0 +1,1136 @@
+"""The detect stage's kernel: sampling-aware hole detection for 2-D (projected) point clouds.
+
+A pure numerical kernel (numpy and scipy only, no I/O, no global state except optional stage timings):
+``detect_sampling_holes(xy) -> SamplingHoles``.
+
+Why one fixed cell fails
+------------------------
+Gridding at 3 x the median spacing and calling every enclosed empty cell region a hole mistakes *chance gaps*
+for holes: for a Poisson process of density rho a given disc of radius r is empty with probability
+exp(-pi rho r^2), so the largest chance gap among N points grows like sqrt(log N / (pi rho)); scanlines leave
+empty strips between lines; swath overlaps and range fall-off change the density from place to place; and a
+jittered grid has almost no chance gaps, so holes of 3-4 spacings are real there and a coarse cell hides them.
+
+The statistic: the distance to the scan
+---------------------------------------
+Everything is decided on D(x), the distance from x to the nearest point (the radius of the largest empty disc
+centred at x), on a fine grid, relative to what the *local* sampling leaves empty.
+
+1. Grid and D. Cell = 0.9 x the local spacing of the densest 10 % of the points (0.55 x for regular sampling:
+   nearest-neighbour distance CV < 0.35, i.e. grids, jittered grids, scanlines; exactly gridded input uses its
+   pitch, see below). Each occupied cell keeps one of its points; ``ndimage.distance_transform_edt`` (indices
+   only) gives every cell its nearest occupied cell and D is the distance from the cell centre to that cell's
+   point. This over-estimates the exact distance by at most sqrt(2) cells; every decision that matters is
+   re-measured exactly (k-d tree of the nearby points).
+2. Local statistics per tile (~1024 points; 16 sub-tiles each), area-based so they do not depend on the grid
+   resolution: the footprint is the cells inside the points' bounding box within 4 x the tile's median D; the
+   local spacing s = sqrt(footprint area / points) = 1/sqrt(rho); the local gap scale g = 90th percentile of
+   D over the footprint. g measures what the sampling leaves empty (Poisson: 0.86 s; scanlines: ~0.9 x half
+   the line spacing; jittered grid: ~0.6 pitch), so it follows density steps, fall-off, scanline anisotropy
+   and swath overlaps alike. Tiles mostly covered by a hole or by the outside are not valid and take their
+   nearest valid tile's values; tile values are limited to 1.25 x their 3x3 median (a hole over-estimates its
+   tile's statistics); each tile then uses the largest g and s of its 3x3 neighbourhood (conservative at
+   density steps). The grid's bias on g (D_grid^2 ~ D^2 + k cell^2, k measured with exact distances in the
+   tail sample) is taken out, so that g is comparable between regions of different spacing / cell.
+3. Tail of the chance gaps, per point. Gaps are the local maxima of D. In a sample of ~250k points (4 blocks
+   of tiles) the largest gaps are re-measured exactly (max exact D over the gap's cell and its 4 neighbours)
+   and normalised, v = D/g. The rate Lambda(v) of chance gaps per point with size above v is fitted as
+   ``ln Lambda(v) = ln lambda2 - beta (v^2 - q2^2)`` through Lambda(q1) = lambda1 = 1e-2 and
+   Lambda(q2) = lambda2 = 1e-3 per point: a Gaussian/Rayleigh tail, the form of Poisson sampling's
+   (u = pi rho D^2: rate ~ (1 + u) exp(-u)); jittered and scanline sampling have bounded gaps, for which the
+   fit is conservative. Real holes must be much rarer than 1e-3 per point not to move q2; for regular
+   sampling, gaps deeper than the min_spacings floor (which chance gaps never reach there) are left out of
+   the fit, so that many small holes (e.g. 441 in 1M points) do not inflate it. Below 2000 sample points the
+   Poisson tail is used.
+4. Threshold. A hole core is a cell whose exact D exceeds ``T = max(t* g, min_spacings / 2 x s)`` with
+   ``t*^2 = q2^2 + ln(lambda2 / false_rate) / beta`` (t* >= 1.1 q2): the expected number of chance gaps above
+   T is ``false_rate`` per point (default 1e-6, so that "at most 3 per million" holds with margin; each false
+   hole needs a chance gap above T). Poisson: T ~ 2.2-2.3 s. The ``min_spacings`` floor (an empty disc at
+   least 3 local spacings across) binds for regular sampling, where t* g is ~1.1 x the largest regular gap.
+5. Hole region and area. Seeds: the components of {D >= r_o}, r_o = 1.3 g (g on the grid distance; above the
+   largest regular gaps, so they do not percolate along scanline strips), that hold a core and do not touch
+   the grid border (the outside of the footprint is never a hole). The region is the union of the empty discs
+   of radius r_o centred in the seeds (the r_o-opening of the empty space) cut to {D > r_a}, r_a = f x the
+   sub-tile's mean distance to the scan. f is calibrated on the cloud's own sampling: synthetic disc holes (3
+   and 8 local spacings) are cut in up to 12 hole-free tiles, detected the same way, and f is the level at
+   which their area equals the area the sampling resolves, the area of the removed points' Voronoi cells (the
+   disc's area on average for Poisson sampling; whole line segments or nodes for scanlines and grids).
+   Area = cells x cell^2.
+
+Exactly gridded input (all x and all y on one axis-aligned lattice of one pitch, e.g. DEM nodes) is
+recognised and handled at the lattice's own resolution: the detection grid is the lattice (each node a cell
+centre), D is exact, a hole is an 8-connected region of missing nodes not connected to the border whose
+deepest node is at least ``min_spacings / 2`` pitches from every present node (3 x 3 missing nodes for the
+default), and its area is missing nodes x pitch^2.
+
+Measured false-hole rates, areas and timings: ``benchmarks/bench_detect.py`` -> ``benchmarks/results/detect.md``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+__all__ = ["SamplingHoles", "detect_sampling_holes", "grid_like"]
+
+_EIGHT = np.ones((3, 3), dtype=bool)
+STAGE_TIMES = {}  # stage -> seconds of the last call (filled when PROFILE is True; for the benchmark)
+PROFILE = False
+
+
+class _Clock:
+    def __init__(self):
+        self.t = time.perf_counter()
+
+    def __call__(self, stage):
+        if PROFILE:
+            now = time.perf_counter()
+            STAGE_TIMES[stage] = STAGE_TIMES.get(stage, 0.0) + now - self.t
+            self.t = now
+_L1, _L2 = 0.01, 0.001          # tail-fit levels: chance gaps per point above q1, q2
+_R_OPEN = 1.3                   # seed level r_o, in units of the local gap scale g
+_R_AREA = 1.45                  # area level r_a in units of the mean distance to the scan, when not calibrated
+_T_MIN_FACTOR = 1.1             # t* >= 1.1 q2 (a margin above the observed tail)
+_SUB = 4                        # sub-tiles per tile side for the area level
+_CAL_TILES = 12                 # tiles with a synthetic hole for the area-level calibration
+_CELL = 0.9                     # detection cell, in local spacings of the densest 10 % of the points ...
+_CELL_REGULAR = 0.55            # ... finer for regular sampling, where holes of 3 spacings are detectable
+_REGULAR_CV = 0.35              # NN-distance coefficient of variation below which sampling is 'regular'
+_GRID_ANISOTROPY = 1.5          # neighbour-offset anisotropy below which regular sampling is grid-like
+_MARGIN = 4                     # empty cells of margin around the points' bounding box
+_TAIL_POINTS = 250_000           # points in the tiles sampled for the exact tail ...
+_TAIL_BLOCKS = 4                # ... in this many square blocks of tiles
+_LIMIT = 1.25                   # tile statistics are limited to 1.25 x their 3x3 neighbourhood median
+_MED_MAX = 2.5                  # a valid tile's median distance is below 2.5 x sqrt(area / points)
+_CAP = 4.0                      # footprint: cells within 4 x the median distance to the scan
+_MIN_TAIL_POINTS = 2000          # fewer points in the tail sample: Poisson tail
+_LN10 = float(np.log(10.0))     # Poisson: g = q90 of D = sqrt(ln 10 / (pi rho)), so u = ln(10) v^2
+_NBINS = 256                    # histogram bins (1/16 octave) for the per-tile quantiles of D, ...
+_BIN_LO = 0.125                 # ... from 1/8 cell up (16 octaves)
+_BIN_BASE = int(np.array(_BIN_LO, dtype=np.float32).view(np.int32)) >> 19
+
+
+@dataclass(frozen=True, eq=False)
+class SamplingHoles:
+    """Result of :func:`detect_sampling_holes`.
+
+    Grid: cell ``(i, j)`` (row i, column j) covers ``x in [x0 + j*cell, x0 + (j+1)*cell)``,
+    ``y in [y0 + i*cell, y0 + (i+1)*cell)`` with ``(x0, y0) = grid_origin``. Tiles are blocks of
+    ``tile x tile`` cells; tile ``(I, J)`` holds cells ``[I*tile, (I+1)*tile) x [J*tile, (J+1)*tile)``.
+
+    Attributes
+    ----------
+    cell : float
+        Detection grid cell, scan units.
+    grid_origin : ndarray, shape (2,)
+    shape : (int, int)
+        ``(ny, nx)``.
+    labels : ndarray of int32, shape (ny, nx)
+        0 = not a hole (data, chance gap or outside the footprint), k >= 1 = cells of hole k.
+    n_holes : int
+    area : ndarray, shape (K,)
+        Hole areas (cells x cell^2), scan units^2.
+    cells : ndarray of int64, shape (K,)
+    centroid : ndarray, shape (K, 2)
+    bbox : ndarray, shape (K, 4)
+        ``(x_min, x_max, y_min, y_max)`` of each hole's cells.
+    depth : ndarray, shape (K,)
+        Largest distance from the hole to the scan (radius of its largest empty disc), scan units.
+    expected_chance : ndarray, shape (K,)
+        Expected number of chance gaps in the whole cloud at least as deep, relative to their local gap scale,
+        from the fitted tail (0 for gridded input): a hole's significance (real holes: << 1; a hole near 1 may
+        be a chance gap).
+    tile : int
+        Tile side, in cells.
+    local_spacing : ndarray, shape (nty, ntx)
+        Local point spacing 1/sqrt(density) per tile, scan units (density = points / footprint area of the
+        tile; tiles without enough data take their nearest valid tile's value).
+    gap_scale : ndarray, shape (nty, ntx)
+        Local gap scale g per tile (90th percentile of the distance to the scan over the tile's footprint),
+        scan units, after the 3x3 maximum.
+    threshold : ndarray, shape (nty, ntx)
+        Detection threshold T per tile: a hole needs a point farther than T from the scan, scan units.
+    tile_valid : ndarray of bool, shape (nty, ntx)
+        Tiles with enough data for their own statistics.
+    n_points : int
+    median_spacing : float
+        Median nearest-neighbour distance (exact, in a few windows of ~64 points).
+    spacing : float
+        Median local spacing over the points (point-weighted median of ``local_spacing``).
+    threshold_factor : float
+        t*, the threshold in units of g from the tail fit.
+    median_threshold : float
+        Point-weighted median of ``threshold``, scan units.
+    tail : dict
+        The chance-gap tail fit: ``lambda1, lambda2`` (gaps per point), ``q1, q2`` (their normalised sizes),
+        ``beta``, ``sample_points``, and the calibrated ``area_level`` f with ``area_calibration_tiles``.
+    expected_false : float
+        Expected number of false (chance) holes at the thresholds used, from the fitted tail.
+    false_rate, min_spacings : float
+        The options used.
+    gridded : bool
+        Whether the input was recognised as an exact grid.
+    pitch : float or None
+        The grid pitch when gridded.
+    anisotropy : float
+        Diagnostic: sqrt of the eigenvalue ratio of the covariance of offsets to the 8 nearest neighbours
+        (1 for isotropic sampling, large for scanlines).
+    direction : float
+        Diagnostic: angle (radians, from +x) of the principal neighbour-offset direction.
+    regular : bool
+        Whether the sampling was judged regular (nearest-neighbour distance CV < 0.35: grids, jittered grids,
+        scanlines), which selects the finer detection cell.
+    nn_cv : float
+        Coefficient of variation of the nearest-neighbour distance (0.52 for Poisson sampling).
+    distance : ndarray of float32, shape (ny, nx), or None
+        D in scan units, when asked for (``return_distance=True``).
+    """
+
+    cell: float
+    grid_origin: np.ndarray
+    shape: tuple
+    labels: np.ndarray
+    n_holes: int
+    area: np.ndarray
+    cells: np.ndarray
+    centroid: np.ndarray
+    bbox: np.ndarray
+    depth: np.ndarray
+    expected_chance: np.ndarray
+    tile: int
+    local_spacing: np.ndarray
+    gap_scale: np.ndarray
+    threshold: np.ndarray
+    tile_valid: np.ndarray
+    n_points: int
+    median_spacing: float
+    spacing: float
+    threshold_factor: float
+    median_threshold: float
+    tail: dict
+    expected_false: float
+    false_rate: float
+    min_spacings: float
+    gridded: bool
+    pitch: float | None
+    anisotropy: float
+    direction: float
+    regular: bool
+    nn_cv: float
+    distance: np.ndarray | None = None
+
+    def cell_of(self, xy):
+        """Grid ``(row, col)`` of points ``xy`` (K, 2) -> int64 (K, 2) (may be outside the grid)."""
+        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        return np.floor((xy[:, ::-1] - self.grid_origin[::-1]) / self.cell).astype(np.int64)
+
+    def cell_centers(self, rows, cols):
+        """Centres (K, 2) of cells ``(rows, cols)``."""
+        return np.stack([self.grid_origin[0] + (np.asarray(cols) + 0.5) * self.cell,
+                         self.grid_origin[1] + (np.asarray(rows) + 0.5) * self.cell], axis=-1)
+
+    def per_cell(self, tile_field):
+        """Expand a per-tile field (nty, ntx) to the grid (ny, nx)."""
+        f = np.repeat(np.repeat(np.asarray(tile_field), self.tile, axis=0), self.tile, axis=1)
+        return f[:self.shape[0], :self.shape[1]]
+
+    def summary(self):
+        """Detection parameters and holes as a plain dict (for a report)."""
+        return {
+            "n_points": self.n_points, "gridded": self.gridded, "pitch": self.pitch, "cell": self.cell,
+            "median_spacing": self.median_spacing, "local_spacing_median": self.spacing,
+            "local_spacing_range": [float(np.nanmin(self.local_spacing)), float(np.nanmax(self.local_spacing))],
+            "regular": self.regular, "nn_cv": self.nn_cv,
+            "threshold_factor": None if np.isnan(self.threshold_factor) else self.threshold_factor,
+            "threshold_median": self.median_threshold,
+            "threshold_range": [float(np.nanmin(self.threshold)), float(np.nanmax(self.threshold))],
+            "false_rate": self.false_rate, "expected_false": self.expected_false,
+            "min_spacings": self.min_spacings, "anisotropy": self.anisotropy, "tail": self.tail,
+            "holes": [{"id": k + 1, "area": float(self.area[k]), "cells": int(self.cells[k]),
+                       "centroid": self.centroid[k].tolist(), "bbox": self.bbox[k].tolist(),
+                       "depth": float(self.depth[k]), "expected_chance": float(self.expected_chance[k])}
+                      for k in range(self.n_holes)],
+        }
+
+
+def detect_sampling_holes(xy, *, cell=None, false_rate=1e-6, min_spacings=3.0, tile_points=1024,
+                          detect_grid=True, max_cells=None, return_distance=False):
+    """Find the holes of a 2-D point sampling: places farther from every point than the local sampling explains.
+
+    Parameters
+    ----------
+    xy : array_like, shape (N, 2)
+        Point coordinates in the local plane, N >= 3, finite.
+    cell : float, optional
+        Detection grid cell. Default: 0.9 x (0.55 x for regular sampling) the local spacing of the densest 10 %
+        of the points, enlarged if needed so the grid has at most ``max_cells`` cells; for gridded input, the
+        grid pitch. Giving ``cell`` forces the statistical (non-gridded) path.
+    false_rate : float, optional
+        Target expected number of false (chance) holes per point; default 1e-6 (1 per million points, so that
+        at most 3 per million holds with margin).
+    min_spacings : float, optional
+        A hole must hold an empty disc at least this many local spacings (1/sqrt(density)) across (gridded
+        input: a missing node at least ``min_spacings / 2`` pitches from every present node). Default 3. Binds
+        only for regular sampling; 0 reports every missing node of a grid.
+    tile_points : int, optional
+        Points per tile (at the median density) for the local statistics. Default 1024 (fewer for clouds under
+        16k points: at least ~16 tiles).
+    detect_grid : bool, optional
+        Recognise exactly gridded input (default True).
+    max_cells : int, optional
+        Largest detection grid; default ``max(16 N, 2**22)``, at most 2.5e8.
+    return_distance : bool, optional
+        Keep the distance field D (ny, nx) float32 in the result.
+
+    Returns
+    -------
+    SamplingHoles
+
+    Raises
+    ------
+    ValueError
+        If ``xy`` is not of shape (N, 2), has fewer than 3 points, holds NaN or inf, spans no area, or an option
+        is out of range.
+    """
+    xy = _check(xy, cell=cell, false_rate=false_rate, min_spacings=min_spacings, tile_points=tile_points)
+    n = len(xy)
+    if max_cells is None:
+        max_cells = int(min(max(16 * n, 1 << 22), 250_000_000))
+    if detect_grid and cell is None:
+        lattice = _detect_lattice(xy)
+        if lattice is not None:
+            return _gridded(xy, lattice, min_spacings=min_spacings, false_rate=false_rate,
+                            return_distance=return_distance)
+    return _statistical(xy, cell=cell, false_rate=false_rate, min_spacings=min_spacings,
+                        tile_points=int(tile_points), max_cells=int(max_cells), return_distance=return_distance)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# input checks
+
+
+def _check(xy, *, cell, false_rate, min_spacings, tile_points):
+    arr = np.asarray(xy)
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise ValueError(f"detect_sampling_holes: xy must have shape (N, 2), got {arr.shape}")
+    if arr.shape[0] < 3:
+        raise ValueError(f"detect_sampling_holes: need at least 3 points, got {arr.shape[0]}")
+    if not np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.complexfloating):
+        raise ValueError(f"detect_sampling_holes: xy must be real numbers, got dtype {arr.dtype}")
+    arr = np.asarray(arr, dtype=np.float64)
+    with np.errstate(over="ignore", invalid="ignore"):
+        total = float(np.add.reduce(arr, axis=None))  # finite iff every value is (unless it overflows)
+    if not np.isfinite(total):
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            rows = np.flatnonzero(bad.any(axis=1))
+            raise ValueError(f"detect_sampling_holes: xy holds non-finite values (NaN or inf) in {len(rows)} "
+                             f"point(s), first at row {rows[0]}")
+    ext = arr.max(axis=0) - arr.min(axis=0)
+    if not (ext > 0).all():
+        raise ValueError(f"detect_sampling_holes: the points span no area (extent {ext[0]:g} x {ext[1]:g})")
+    if cell is not None and not (np.isfinite(cell) and cell > 0):
+        raise ValueError(f"detect_sampling_holes: cell must be a positive finite number, got {cell!r}")
+    if not (0 < false_rate < 1):
+        raise ValueError(f"detect_sampling_holes: false_rate must be in (0, 1), got {false_rate!r}")
+    if not (np.isfinite(min_spacings) and min_spacings >= 0):
+        raise ValueError(f"detect_sampling_holes: min_spacings must be >= 0, got {min_spacings!r}")
+    if not (int(tile_points) == tile_points and tile_points >= 16):
+        raise ValueError(f"detect_sampling_holes: tile_points must be an integer >= 16, got {tile_points!r}")
+    return arr
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# gridded input
+
+
+def _axis_pitch(v, sample):
+    """Pitch and a node coordinate if every value of ``v`` is on one 1-D lattice, else None."""
+    u = np.unique(sample)
+    if len(u) < 2:
+        return None
+    scale = max(abs(float(u[0])), abs(float(u[-1])), 1e-300)
+    d = np.diff(u)
+    d = d[d > 1e-12 * scale]
+    if len(d) == 0:
+        return None
+    h = float(d.min())
+    k = d / h
+    if np.abs(k - np.rint(k)).max() > 1e-6:
+        return None
+    span = float(u[-1] - u[0])
+    h = span / np.rint(span / h)  # the span's pitch: least rounding error
+    r = (v - u[0]) * (1.0 / h)
+    if np.abs(r - np.rint(r)).max() > 1e-6:
+        return None
+    return h, float(u[0])
+
+
+def _detect_lattice(xy, sample=20_000):
+    """(pitch, x0, y0) if all points lie on one axis-aligned square lattice, else None."""
+    n = len(xy)
+    idx = np.arange(n) if n <= sample else np.random.default_rng(0).choice(n, sample, replace=False)
+    sx = _axis_pitch(xy[:, 0], xy[idx, 0])
+    if sx is None:
+        return None
+    sy = _axis_pitch(xy[:, 1], xy[idx, 1])
+    if sy is None or abs(sx[0] - sy[0]) > 1e-9 * max(sx[0], sy[0]):
+        return None
+    return sx[0], sx[1], sy[1]
+
+
+def _gridded(xy, lattice, *, min_spacings, false_rate, return_distance):
+    h, x0, y0 = lattice
+    n = len(xy)
+    i = np.rint((xy[:, 0] - x0) / h).astype(np.int64)
+    j = np.rint((xy[:, 1] - y0) / h).astype(np.int64)
+    imin, jmin = int(i.min()), int(j.min())
+    col = i - imin + 1
+    row = j - jmin + 1
+    nx, ny = int(col.max()) + 2, int(row.max()) + 2
+    origin = np.array([x0 + (imin - 1) * h - 0.5 * h, y0 + (jmin - 1) * h - 0.5 * h])
+    occ = np.zeros(ny * nx, dtype=bool)
+    occ[row * nx + col] = True
+    occ = occ.reshape(ny, nx)
+    empty = ~occ
+    dist = ndimage.distance_transform_edt(empty).astype(np.float32)  # exact node-to-node distances / h
+    lab, m = ndimage.label(empty, structure=_EIGHT)
+    t_min = 0.5 * float(min_spacings)
+    outside = np.zeros(m + 1, dtype=bool)
+    outside[np.unique(np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]]))] = True
+    outside[0] = True
+    deep = ndimage.maximum(dist, lab, np.arange(1, m + 1)) if m else np.zeros(0)
+    keep = np.zeros(m + 1, dtype=bool)
+    keep[1:] = np.asarray(deep) >= t_min - 1e-6
+    keep &= ~outside
+    relabel = np.zeros(m + 1, dtype=np.int32)
+    relabel[keep] = np.arange(1, int(keep.sum()) + 1, dtype=np.int32)
+    labels = relabel[lab]
+    tile = 32
+    nty, ntx = -(-ny // tile), -(-nx // tile)
+    tcount = np.bincount((row // tile) * ntx + col // tile, minlength=nty * ntx).reshape(nty, ntx)
+    valid = tcount > 0
+    spacing = np.where(valid, h, np.nan)
+    thr = np.where(valid, max(t_min, 0.0) * h, np.nan)
+    holes = _hole_table(labels, origin, h, dist, None, 1)
+    return SamplingHoles(
+        cell=float(h), grid_origin=origin, shape=(ny, nx), labels=labels, n_holes=holes["n"],
+        area=holes["cells"] * h * h, cells=holes["cells"], centroid=holes["centroid"], bbox=holes["bbox"],
+        depth=holes["depth"] * h, expected_chance=np.zeros(holes["n"]), tile=tile, local_spacing=spacing,
+        gap_scale=np.where(valid, h * np.sqrt(0.5), np.nan), threshold=thr, tile_valid=valid, n_points=n,
+        median_spacing=float(h), spacing=float(h), threshold_factor=float("nan"),
+        median_threshold=float(t_min * h), tail={}, expected_false=0.0, false_rate=float(false_rate),
+        min_spacings=float(min_spacings), gridded=True, pitch=float(h), anisotropy=1.0, direction=0.0,
+        regular=True, nn_cv=0.0,
+        distance=(dist * np.float32(h)) if return_distance else None)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# scattered input
+
+
+def _weighted_quantile(values, weights, q):
+    order = np.argsort(values)
+    cw = np.cumsum(weights[order], dtype=np.float64)
+    return values[order][min(np.searchsorted(cw, q * cw[-1]), len(cw) - 1)]
+
+
+def _fill_nearest(field, valid):
+    """Give invalid tiles the value of their nearest valid tile."""
+    if valid.all() or not valid.any():
+        return field.copy()
+    idx = ndimage.distance_transform_edt(~valid, return_distances=False, return_indices=True)
+    return field[idx[0], idx[1]]
+
+
+def _blocks(a, k):
+    """Expand a per-block field (by, bx) to per-cell (by*k, bx*k)."""
+    return np.repeat(np.repeat(a, k, axis=0), k, axis=1)
+
+
+def _statistical(xy, *, cell, false_rate, min_spacings, tile_points, max_cells, return_distance):
+    tick = _Clock()
+    n = len(xy)
+    x, y = xy[:, 0], xy[:, 1]
+    lo = np.array([x.min(), y.min()])
+    hi = np.array([x.max(), y.max()])
+    ext = hi - lo
+
+    # --- coarse density (cells of ~64 points at the bounding box's mean density): typical and dense spacing
+    c0 = max(float(np.sqrt(ext[0] * ext[1] * 64.0 / n)), float(ext.max()) / 4096.0)
+    ncx = int(ext[0] / c0) + 1
+    ncy = int(ext[1] / c0) + 1
+    cid = np.minimum(((y - lo[1]) * (1.0 / c0)).astype(np.int64), ncy - 1) * ncx
+    cid += np.minimum(((x - lo[0]) * (1.0 / c0)).astype(np.int64), ncx - 1)
+    ccount = np.bincount(cid, minlength=ncx * ncy)
+    cc_occ = ccount[ccount > 0].astype(np.float64)
+    rho_med = _weighted_quantile(cc_occ, cc_occ, 0.5) / c0 ** 2
+    rho_hi = _weighted_quantile(cc_occ, cc_occ, 0.9) / c0 ** 2
+    # nearest-neighbour statistics in a few windows of coarse cells: median spacing, regularity, anisotropy
+    med_nn, nn_cv, aniso, direction = _nn_stats(xy, cid, ncx, ncy)
+    del cid
+    regular = nn_cv < _REGULAR_CV
+    c = float(cell) if cell is not None else (_CELL_REGULAR if regular else _CELL) / np.sqrt(rho_hi)
+    need = (ext[0] / c + 2 * _MARGIN + 1) * (ext[1] / c + 2 * _MARGIN + 1)
+    if need > max_cells:
+        c *= float(np.sqrt(need / max_cells)) * 1.01
+    tp = min(tile_points, max(n // 16, 256))  # small clouds: at least ~16 tiles
+    tc = _SUB * int(np.clip(np.rint(np.sqrt(tp / rho_med) / c / _SUB), 2, 128))
+    tick("coarse density, nn statistics")
+
+    # --- the fine grid, padded to whole tiles
+    ntx = -(-(int(ext[0] / c) + 1 + 2 * _MARGIN) // tc)
+    nty = -(-(int(ext[1] / c) + 1 + 2 * _MARGIN) // tc)
+    nx, ny = ntx * tc, nty * tc
+    origin = lo - _MARGIN * c
+    D, _occ, psub = _distance_field(xy, origin, c, ny, nx, tc // _SUB, ntx * _SUB, tick)
+    nsub = np.bincount(psub, minlength=nty * ntx * _SUB * _SUB).reshape(nty * _SUB, ntx * _SUB)
+    ntile = nsub.reshape(nty, _SUB, ntx, _SUB).sum(axis=(1, 3))
+
+    D4 = D.reshape(nty, tc, ntx, tc)
+    bbox_cells = (_MARGIN, min(int((hi[1] - origin[1]) / c) + 1, ny),
+                  _MARGIN, min(int((hi[0] - origin[0]) / c) + 1, nx))
+    ctx = dict(bbox_cells=bbox_cells, D=D, D4=D4, xy=xy, psub=psub, nsub=nsub, regular=bool(regular),
+               origin=origin, c=c, tc=tc, ntx=ntx, nty=nty, ntile=ntile,
+               n=n, false_rate=false_rate, min_spacings=min_spacings, tile_points=tp)
+    del _occ
+    st = _tile_stats(ctx, tick)
+    labels = _find(ctx, st, tick)
+
+    g_eff, T, valid, s = st["g_eff"], st["T"], st["valid"], st["s"]
+    holes = _hole_table(labels, origin, c, D, g_eff, tc)
+    if holes["n"]:  # significance: expected chance gaps at least as deep (relative to g) in the whole cloud
+        chance = np.minimum(n * _tail_rate(holes["vmax"], st), n)
+    else:
+        chance = np.zeros(0)
+
+    tick("hole table")
+    wts = ntile.ravel().astype(np.float64)
+    return SamplingHoles(
+        cell=c, grid_origin=origin, shape=(ny, nx), labels=labels, n_holes=holes["n"],
+        area=holes["cells"] * c * c, cells=holes["cells"], centroid=holes["centroid"], bbox=holes["bbox"],
+        depth=holes["depth"] * c, expected_chance=chance, tile=tc, local_spacing=s,
+        gap_scale=g_eff * c, threshold=T * c, tile_valid=valid, n_points=n, median_spacing=med_nn,
+        spacing=float(_weighted_quantile(s.ravel(), wts, 0.5)), threshold_factor=float(st["t_star"]),
+        median_threshold=float(_weighted_quantile(T.ravel() * c, wts, 0.5)),
+        tail={"lambda1": st["l1"], "lambda2": st["l2"], "q1": st["q1"], "q2": st["q2"], "beta": st["beta"],
+              "sample_points": st["n_s"], "grid_bias_k": st["k_bias"], "area_level": st["f_area"],
+              "area_calibration_tiles": st["n_cal"]},
+        expected_false=st["expected_false"], false_rate=float(false_rate), min_spacings=float(min_spacings),
+        gridded=False, pitch=None, anisotropy=aniso, direction=direction, regular=bool(regular),
+        nn_cv=float(nn_cv),
+        distance=(D * np.float32(c)) if return_distance else None)
+
+
+def _distance_field(xy, origin, c, ny, nx, ts, nsx, tick):
+    """D (float32, grid units): distance from each cell centre to the point kept by its nearest occupied cell
+    (nearest by EDT over cell centres), the occupancy (ny, nx) and every point's sub-tile index (sub-tiles of
+    ``ts`` cells, ``nsx`` per row)."""
+    inv = np.float32(1.0 / c)
+    # relative coordinates in float64 first (inputs may be ~1e6 with spacings ~0.1), then grid units in float32
+    # (exact to ~1e-3 cell on grids < 16k cells wide)
+    fx = np.subtract(xy[:, 0], origin[0]).astype(np.float32)
+    fx *= inv
+    fy = np.subtract(xy[:, 1], origin[1]).astype(np.float32)
+    fy *= inv
+    ix = fx.astype(np.int32)
+    iy = fy.astype(np.int32)
+    big = ny * nx >= 2 ** 31
+    itype = np.int64 if big else np.int32
+    flat = iy.astype(itype) * itype(nx)
+    flat += ix
+    occ = np.zeros(ny * nx, dtype=bool)
+    occ[flat] = True
+    px = np.empty(ny * nx, dtype=np.float32)  # one point per occupied cell (the last one written)
+    py = np.empty(ny * nx, dtype=np.float32)
+    px[flat] = fx
+    py[flat] = fy
+    del fx, fy, flat
+    ix //= ts
+    iy //= ts
+    iy *= nsx
+    iy += ix
+    psub = iy
+    del ix
+    occ = occ.reshape(ny, nx)
+    tick("gridding")
+    jy, jx = ndimage.distance_transform_edt(~occ, return_distances=False, return_indices=True)
+    tick("edt")
+    if big:
+        jy = jy.astype(np.int64)
+    jy *= itype(nx)
+    jy += jx
+    del jx
+    fl = jy.ravel()
+    dx = np.take(px, fl).reshape(ny, nx)
+    del px
+    dx -= np.arange(nx, dtype=np.float32) + np.float32(0.5)
+    dy = np.take(py, fl).reshape(ny, nx)
+    del py, fl, jy
+    dy -= (np.arange(ny, dtype=np.float32) + np.float32(0.5))[:, None]
+    dx *= dx
+    dy *= dy
+    dx += dy
+    del dy
+    D = np.sqrt(dx, out=dx)
+    tick("distance")
+    return D, occ, psub
+
+
+def _tail_rate(v, st):
+    """Fitted chance-gap rate per point: expected gaps per point with normalised size above ``v``."""
+    v = np.asarray(v, dtype=float)
+    if st["poisson"]:  # Poisson: maxima of D above r ~ (1 + u) exp(-u) per point, u = pi rho r^2 = ln(10) v^2
+        u = _LN10 * v * v
+        return np.minimum((1 + u) * np.exp(-u), 1.0)
+    l2, q2, beta = st["l2"], st["q2"], st["beta"]
+    with np.errstate(over="ignore", invalid="ignore"):
+        if np.isfinite(beta):
+            return np.minimum(l2 * np.exp(-beta * (v * v - q2 * q2)), 1.0)
+        return np.where(v > q2, 0.0, l2)
+
+
+def _tile_stats(ctx, tick):
+    """Per-tile spacing, gap scale and levels (grid units), the tail fit and the area calibration."""
+    D, D4, tc, ntx, nty, ntile = (ctx[k] for k in ("D", "D4", "tc", "ntx", "nty", "ntile"))
+    c = ctx["c"]
+    ntiles = nty * ntx
+    area_t = float(tc * tc)
+    nt = ntile.astype(np.float64)
+    # --- histogram of log D per tile (area-based statistics, independent of the grid's resolution); the bins
+    # are the top bits of the float32 (exponent + 4 mantissa bits: 1/16 octave, piecewise log-linear)
+    b = np.maximum(D4, np.float32(_BIN_LO)).view(np.int32) >> 19
+    b -= np.int32(_BIN_BASE)
+    np.minimum(b, _NBINS - 2, out=b)
+    # cells outside the points' bounding box (the grid's margin and padding) are outside the footprint: they go
+    # to the last bin, which is dropped
+    ny, nx = D.shape
+    r0, r1, c0, c1 = ctx["bbox_cells"]
+    b2 = b.reshape(ny, nx)
+    b2[:r0], b2[r1:], b2[:, :c0], b2[:, c1:] = _NBINS - 1, _NBINS - 1, _NBINS - 1, _NBINS - 1
+    b += (np.arange(nty, dtype=np.int32)[:, None, None, None] * ntx
+          + np.arange(ntx, dtype=np.int32)[None, None, :, None]) * _NBINS
+    hist = np.bincount(b.ravel(), minlength=ntiles * _NBINS).reshape(ntiles, _NBINS)
+    del b, b2
+    hist[:, -1] = 0
+    ar = np.arange(ntiles)
+
+    def quantile(h, q):
+        cum = np.cumsum(h, axis=1)
+        target = q * cum[:, -1]
+        k = np.minimum((cum < target[:, None]).sum(axis=1), _NBINS - 1)
+        prev = np.where(k > 0, cum[ar, k - 1], 0)
+        pos = k + np.clip((target - prev) / np.maximum(h[ar, k], 1), 0, 1) + _BIN_BASE
+        return (np.rint(pos * 2.0 ** 19).astype(np.int32)).view(np.float32).astype(np.float64)
+
+    # footprint: cells within cap = 4 x the tile's median distance to the scan (~2 local spacings). The median
+    # is robust while holes and the outside cover less than half of the tile; tiles where they cover more show
+    # a median far above their whole-tile spacing sqrt(area / points) and are not valid (they take their
+    # nearest valid tile's statistics); so are tiles with less than 3/4 of their 16 sub-tiles holding points
+    med = quantile(hist, 0.5).reshape(nty, ntx)
+    s0 = np.sqrt(area_t / np.maximum(nt, 1.0))
+    cap = _CAP * med
+    cb = np.minimum((np.maximum(cap.ravel(), _BIN_LO).astype(np.float32).view(np.int32) >> 19) - _BIN_BASE,
+                    _NBINS - 1)
+    hist[np.arange(_NBINS)[None, :] > cb[:, None]] = 0
+    fp = hist.sum(axis=1).reshape(nty, ntx)
+    s = np.sqrt(np.maximum(fp, 1) / np.maximum(nt, 1.0))  # density spacing, grid units
+    occupied = (ctx["nsub"] > 0).reshape(nty, _SUB, ntx, _SUB).mean(axis=(1, 3))
+    valid = (ntile >= max(ctx["tile_points"] // 16, 8)) & (med <= _MED_MAX * s0) & (occupied >= 0.75)
+    if not valid.any():
+        valid = ntile > 0
+    # local gap scale g: 90th percentile of D over the footprint
+    g = quantile(hist, 0.9).reshape(nty, ntx)
+    g = _fill_nearest(g, valid)
+    s = _fill_nearest(s, valid)
+    # a tile mostly covered by a hole over-estimates both: limit them to 1.25 x their neighbourhood's median
+    # (a 3x3 median follows a density step, whose side holds the majority of the 9 tiles)
+    g = np.minimum(g, _LIMIT * ndimage.median_filter(g, size=3, mode="nearest"))
+    s = np.minimum(s, _LIMIT * ndimage.median_filter(s, size=3, mode="nearest"))
+    s_eff = ndimage.maximum_filter(s, size=3, mode="nearest")
+    tick("spacing, gap scale")
+
+    # --- exact distances in a sample of tiles: the largest gaps, and the grid's bias on g. The grid distance
+    # exceeds the exact one by an error of the cell's scale, D_grid^2 ~ D^2 + k cell^2; k is measured there and
+    # taken out of g, which makes g (and v = D / g) independent of the resolution cell / spacing, which varies
+    # across a cloud of varying density
+    g_grid = ndimage.maximum_filter(g, size=3, mode="nearest")  # on the grid distance (for the seed level)
+    de, dti, dtj, n_s, k_bias = _exact_tail(ctx, g_grid, valid, cap)
+    g = np.sqrt(np.maximum(g * g - k_bias, 0.25 * g * g))
+    g_eff = ndimage.maximum_filter(g, size=3, mode="nearest")
+    if ctx["regular"] and len(de):
+        # regular sampling has no chance gaps near the min_spacings floor: gaps that deep are hole candidates
+        # and are left out of the tail (many small holes would otherwise inflate it)
+        floor = max(0.5 * ctx["min_spacings"], 1.0) * s_eff[dti, dtj]
+        keep = de < floor
+        de, dti, dtj = de[keep], dti[keep], dtj[keep]
+    vs = np.sort(de / g_eff[dti, dtj])[::-1] if len(de) else np.zeros(0)
+    l2 = max(_L2, 20.0 / max(n_s, 1))
+    l1 = max(_L1, 200.0 / max(n_s, 1))
+    k1, k2 = int(l1 * n_s), int(l2 * n_s)
+    if len(vs) > k1:
+        q1, q2 = float(vs[k1]), float(vs[k2])
+    else:  # too few gaps to fit: take the largest one seen
+        q1 = q2 = float(vs[0]) if len(vs) else 1.0
+    fr = ctx["false_rate"]
+    if n_s >= _MIN_TAIL_POINTS:
+        beta = float(np.log(l1 / l2) / (q2 * q2 - q1 * q1)) if q2 > q1 * (1 + 1e-6) else np.inf
+        t_star = q2 if fr >= l2 else float(np.sqrt(q2 * q2 + np.log(l2 / fr) / beta))
+        t_star = max(t_star, _T_MIN_FACTOR * q2)
+        st = {"l1": l1, "l2": l2, "q1": q1, "q2": q2, "beta": beta, "t_star": t_star, "n_s": n_s,
+              "poisson": False}
+    else:  # too few points to fit a tail: Poisson sampling's (the heaviest of the usual ones)
+        u = float(np.log(1.0 / fr)) + 3.0
+        for _ in range(30):  # Newton on u - ln(1 + u) = ln(1 / fr), i.e. (1 + u) exp(-u) = fr
+            u -= (u - np.log1p(u) - np.log(1.0 / fr)) / (1.0 - 1.0 / (1.0 + u))
+        st = {"l1": l1, "l2": l2, "q1": q1, "q2": q2, "beta": _LN10, "n_s": n_s, "poisson": True,
+              "t_star": float(np.sqrt(max(u, 0.0) / _LN10))}
+    t_star = st["t_star"]
+    tick("tail fit")
+
+    # --- levels (grid units): threshold T, seed level r_o; expected false holes at T
+    r_o = _R_OPEN * g_grid  # seeds are cut from the grid distance
+    T = np.maximum(t_star * g_eff, 0.5 * ctx["min_spacings"] * s_eff)
+    T = np.maximum(T, r_o * 1.0001)
+    expected_false = float(np.sum(nt * _tail_rate(T / g_eff, st)))
+
+    # --- per sub-tile mean distance over cells below r_o (the scale of the area level)
+    ts = tc // _SUB
+    nsy, nsx = nty * _SUB, ntx * _SUB
+    D5 = D.reshape(nsy, ts, nsx, ts)
+    r_o_sub = _blocks(r_o, _SUB)
+    low = D5 < r_o_sub[:, None, :, None]
+    nd_s = low.sum(axis=(1, 3))
+    sd_s = np.where(low, D5, np.float32(0)).sum(axis=(1, 3), dtype=np.float64)
+    del low
+    mean_t = _fill_nearest(np.where(valid, sd_s.reshape(nty, _SUB, ntx, _SUB).sum(axis=(1, 3)) /
+                                    np.maximum(nd_s.reshape(nty, _SUB, ntx, _SUB).sum(axis=(1, 3)), 1), 0.0),
+                           valid)
+    valid_s = (nd_s >= 0.25 * ts * ts) & _blocks(valid, _SUB)
+    mean_s = (_fill_nearest(np.where(valid_s, sd_s / np.maximum(nd_s, 1), 0.0), valid_s) if valid_s.any()
+              else _blocks(mean_t, _SUB))
+    tick("thresholds")
+
+    # --- area level r_a = f x mean distance, f calibrated on synthetic holes in interior hole-free tiles
+    inner = ndimage.minimum_filter(valid, size=3, mode="constant", cval=False)
+    inner &= fp >= 0.9 * area_t
+    inner &= D4.max(axis=(1, 3)) <= T
+    f_area, n_cal = _calibrate_area(ctx, r_o, inner, mean_t, s * c)
+    tick("area calibration")
+    if f_area is None:
+        f_area = _R_AREA
+    r_a = np.minimum(f_area * mean_s, 0.95 * r_o_sub)
+    st.update({"g_eff": g_eff, "valid": valid, "s": s * c, "T": T, "r_o": r_o, "r_a": r_a, "f_area": f_area,
+               "n_cal": n_cal, "expected_false": expected_false, "k_bias": k_bias})
+    return st
+
+
+def _exact_tail(ctx, g_eff, valid, cap):
+    """Exact normalised sizes of the largest gaps in a sample of ~``_TAIL_POINTS`` points (``_TAIL_BLOCKS``
+    square blocks of valid tiles around random valid tiles; all valid tiles in a smaller cloud).
+
+    Gaps are the local maxima of the grid distance D. D over-estimates the exact distance (it is measured to
+    one point of the nearest occupied cell), so the gaps whose grid value ranks in the top ``2 * _L1`` per
+    point of the sample (at least 400 gaps) are re-measured: the largest exact distance (k-d tree of the
+    sample's points) over the gap's cell and its 4 neighbours -- what the core decision uses. Also measures
+    the grid's bias on the gap scale, k = median over the sampled tiles of q90(D_grid)^2 - q90(D_exact)^2
+    (grid units, on 121 cells per tile). Returns (exact D of those gaps, their tile rows and columns, number
+    of points in the sample, k).
+    """
+    D, xy, psub, origin, c, tc, ntx, nty, ntile = (ctx[k] for k in ("D", "xy", "psub", "origin", "c", "tc", "ntx",
+                                                                   "nty", "ntile"))
+    ny, nx = D.shape
+    nv = int(ntile[valid].sum())
+    if nv > _TAIL_POINTS:
+        per_tile = max(nv / max(int(valid.sum()), 1), 1.0)
+        side = max(int(np.ceil(np.sqrt(_TAIL_POINTS / _TAIL_BLOCKS / per_tile))), 1)
+        rng = np.random.default_rng(2)
+        boxes = []
+        for t in rng.choice(np.flatnonzero(valid.ravel()), _TAIL_BLOCKS):  # a few blocks
+            ti, tj = divmod(int(t), ntx)
+            i0 = min(max(ti - side // 2, 0), max(nty - side, 0))
+            j0 = min(max(tj - side // 2, 0), max(ntx - side, 0))
+            boxes.append((i0, min(i0 + side, nty), j0, min(j0 + side, ntx)))
+    else:
+        boxes = [(0, nty, 0, ntx)]
+    pick = np.zeros((nty, ntx), dtype=bool)
+    for i0, i1, j0, j1 in boxes:
+        pick[i0:i1, j0:j1] = True
+    pick &= valid
+    n_s = int(ntile[pick].sum())
+    if n_s == 0:
+        return np.zeros(0), np.zeros(0, int), np.zeros(0, int), 0, 0.0
+    # gaps (local maxima of D, ties included) inside the picked tiles, block by block
+    rows, cols = [], []
+    for i0, i1, j0, j1 in boxes:
+        r0, r1, c0, c1 = i0 * tc, i1 * tc, j0 * tc, j1 * tc
+        R0, R1, C0, C1 = max(r0 - 1, 0), min(r1 + 1, ny), max(c0 - 1, 0), min(c1 + 1, nx)
+        w = D[R0:R1, C0:C1]
+        h, wd = w.shape
+        m = np.ones((h, wd), dtype=bool)
+        m[0], m[-1], m[:, 0], m[:, -1] = False, False, False, False
+        for dy, dx in ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)):
+            a = (slice(max(dy, 0), h + min(dy, 0)), slice(max(dx, 0), wd + min(dx, 0)))
+            bb = (slice(max(-dy, 0), h + min(-dy, 0)), slice(max(-dx, 0), wd + min(-dx, 0)))
+            m[a] &= w[a] >= w[bb]
+        m &= w > np.float32(0.72)  # not an occupied cell (whose point is within 0.71 of its centre)
+        rr, cc = np.nonzero(m)
+        rows.append(rr + R0)
+        cols.append(cc + C0)
+    rr, cc = np.concatenate(rows), np.concatenate(cols)
+    ti, tj = rr // tc, cc // tc
+    keep = pick[ti, tj]
+    rr, cc, ti, tj = rr[keep], cc[keep], ti[keep], tj[keep]
+    if len(rr) == 0:
+        return np.zeros(0), np.zeros(0, int), np.zeros(0, int), n_s, 0.0
+    v = D[rr, cc] / g_eff[ti, tj]
+    l1 = max(_L1, 200.0 / n_s)  # as in the fit: at least 20 gaps above q2 and 200 above q1
+    ntop = min(len(v), int(np.ceil(2 * l1 * n_s)) + 1)
+    top = np.argpartition(-v, ntop - 1)[:ntop]
+    rr, cc, ti, tj = rr[top], cc[top], ti[top], tj[top]
+    # the picked tiles' points, with a margin of sub-tiles reaching past the largest re-measured gap
+    ts = tc // _SUB
+    reach = int(np.ceil((float(D[rr, cc].max()) + 2.0) / ts))
+    flag = ndimage.binary_dilation(_blocks(pick, _SUB), structure=_EIGHT, iterations=reach)
+    pts = (xy[np.flatnonzero(flag.ravel()[psub])] - origin) / c
+    off = np.array([(0, 0), (-1, 0), (1, 0), (0, -1), (0, 1)])
+    qx = (cc[:, None] + off[None, :, 1] + 0.5).ravel()
+    qy = (rr[:, None] + off[None, :, 0] + 0.5).ravel()
+    tree = cKDTree(pts)
+    d = tree.query(np.c_[qx, qy], k=1)[0].reshape(len(rr), len(off)).max(axis=1)
+    # the grid's bias on the 90th percentile of D over the footprint, on an 11 x 11 lattice of cells per tile
+    pt = np.flatnonzero(pick.ravel())
+    lat = (np.arange(11) * tc) // 11 + tc // 22
+    li = (pt // ntx)[:, None, None] * tc + lat[None, :, None]
+    lj = (pt % ntx)[:, None, None] * tc + lat[None, None, :]
+    li, lj = np.broadcast_arrays(li, lj)
+    dg = D[li, lj].reshape(len(pt), -1).astype(np.float64)
+    dx = tree.query(np.c_[lj.ravel() + 0.5, li.ravel() + 0.5], k=1)[0].reshape(len(pt), -1)
+    inside = dg <= cap.ravel()[pt][:, None]
+    ks = []
+    for a, b, m in zip(dg, dx, inside):  # per sampled tile (a few hundred), 121 cells each
+        if m.sum() >= 60:
+            ks.append(np.quantile(a[m], 0.9) ** 2 - np.quantile(b[m], 0.9) ** 2)
+    k_bias = float(np.clip(np.median(ks), 0.0, 1.0)) if ks else 0.0
+    return d, ti, tj, n_s, k_bias
+
+
+def _window_distance(pts, origin, c, r0, c0, h, w):
+    """D (grid units) on the window rows [r0, r0+h), cols [c0, c0+w) of the detection grid, from ``pts`` alone,
+    built like the full field (one point per cell, nearest occupied cell by EDT), and the index into ``pts`` of
+    the point each cell's distance is measured to."""
+    fx = (pts[:, 0] - origin[0]) / c - c0
+    fy = (pts[:, 1] - origin[1]) / c - r0
+    ix, iy = np.floor(fx).astype(np.int64), np.floor(fy).astype(np.int64)
+    ok = np.flatnonzero((ix >= 0) & (ix < w) & (iy >= 0) & (iy < h))
+    if len(ok) == 0:
+        return np.full((h, w), np.inf, dtype=np.float32), np.zeros((h, w), dtype=np.int64)
+    flat = iy[ok] * w + ix[ok]
+    occ = np.zeros(h * w, dtype=bool)
+    occ[flat] = True
+    rep = np.zeros(h * w, dtype=np.int64)
+    rep[flat] = ok
+    jy, jx = ndimage.distance_transform_edt(~occ.reshape(h, w), return_distances=False, return_indices=True)
+    near = rep[(jy * w + jx).ravel()]
+    dx = fx[near].reshape(h, w) - (np.arange(w) + 0.5)
+    dy = fy[near].reshape(h, w) - (np.arange(h)[:, None] + 0.5)
+    return np.sqrt(dx * dx + dy * dy).astype(np.float32), near.reshape(h, w)
+
+
+def _calibrate_area(ctx, r_o, inner, mean_t, s_tile):
+    """Area level factor f (r_a = f x mean distance to the scan), measured on the cloud's own sampling.
+
+    Synthetic disc holes (radii 3 and 8 local spacings, alternately) are cut at the centres of up to
+    ``_CAL_TILES`` random interior hole-free tiles (whose 3x3 blocks do not overlap). Each is seeded as the real
+    ones are (the component of {D >= r_o} at its centre, then the union of the empty discs of radius r_o centred
+    in it), and f is the level at which the area of {D > f x mean distance} in that union equals the area the
+    sampling resolves: the area of the removed points' Voronoi cells (the disc's area on average for Poisson
+    sampling; whole line segments or nodes for scanlines and grids). Returns (median f, tiles used), or
+    (None, 0) without usable tiles.
+    """
+    cand = np.flatnonzero(inner.ravel())
+    if len(cand) == 0:
+        return None, 0
+    xy, psub, origin, c, tc, ntx, nty = (ctx[k] for k in ("xy", "psub", "origin", "c", "tc", "ntx", "nty"))
+    ny, nx = nty * tc, ntx * tc
+    rng = np.random.default_rng(1)
+    taken = np.zeros((nty, ntx), dtype=bool)
+    chosen = []
+    for t in rng.permutation(cand):  # a loop over candidate tiles, stopping after _CAL_TILES
+        ti, tj = divmod(int(t), ntx)
+        if taken[ti, tj]:
+            continue
+        chosen.append((ti, tj))
+        taken[max(ti - 2, 0):ti + 3, max(tj - 2, 0):tj + 3] = True
+        if len(chosen) == _CAL_TILES:
+            break
+    blk = np.full(nty * ntx, -1, dtype=np.int32)
+    ti_c = np.array([t[0] for t in chosen])
+    tj_c = np.array([t[1] for t in chosen])
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            blk[(ti_c + dy) * ntx + tj_c + dx] = np.arange(len(chosen))
+    pb = _blocks(blk.reshape(nty, ntx), _SUB).ravel()[psub]
+    sel = np.flatnonzero(pb >= 0)
+    sel = sel[np.argsort(pb[sel], kind="stable")]
+    starts = np.searchsorted(pb[sel], np.arange(len(chosen) + 1))
+    found = []
+    for k, (ti, tj) in enumerate(chosen):  # one synthetic hole per chosen tile (at most _CAL_TILES)
+        pts = xy[sel[starts[k]:starts[k + 1]]]
+        sp = float(s_tile[ti, tj])
+        radius = min((3.0 if k % 2 == 0 else 8.0) * sp, 0.45 * tc * c)
+        ro = float(r_o[ti, tj])
+        half = int(np.ceil(radius / c + ro + 4.0 * sp / c)) + 2
+        mr, mcol = int((ti + 0.5) * tc), int((tj + 0.5) * tc)
+        r0, c0 = max(mr - half, 0), max(mcol - half, 0)
+        h, w = min(mr + half, ny) - r0, min(mcol + half, nx) - c0
+        centre = origin + np.array([(mcol + 0.5) * c, (mr + 0.5) * c])
+        removed = np.hypot(pts[:, 0] - centre[0], pts[:, 1] - centre[1]) < radius
+        dw = _window_distance(pts[~removed], origin, c, r0, c0, h, w)[0]
+        target = float(removed[_window_distance(pts, origin, c, r0, c0, h, w)[1]].sum())
+        lab = ndimage.label(dw >= ro, structure=_EIGHT)[0]
+        comp = lab[mr - r0, mcol - c0]
+        if comp == 0:
+            continue
+        seeds = lab == comp
+        within = ndimage.distance_transform_edt(~seeds) <= ro
+        du = np.sort(dw[within])[::-1]
+        if len(du) <= target:
+            continue
+        found.append(float(du[int(target)]) / float(mean_t[ti, tj]))
+    if not found:
+        return None, 0
+    return float(np.median(found)), len(found)
+
+
+def _union_of_discs(seeds, mask, ro_cell, reach):
+    """Cells of ``mask`` within ``ro_cell`` (Euclidean, between cell centres) of a seed cell, connected to the
+    seeds: seeds are at least r_o from the scan, so this is the union of the empty discs of radius r_o centred
+    in the seeds (the r_o-opening of the empty space around them), cut to ``mask``. Candidates come from a
+    geodesic dilation within ``mask`` (Chebyshev reach >= Euclidean), exact distances from a k-d tree of the
+    seeds' boundary cells."""
+    cand = ndimage.binary_dilation(seeds, structure=_EIGHT, iterations=reach, mask=mask)
+    cand &= ~seeds
+    cr, cc = np.nonzero(cand)
+    region = seeds.copy()
+    if len(cr):
+        edge = seeds & ~ndimage.binary_erosion(seeds, structure=_EIGHT, border_value=0)
+        er, ec = np.nonzero(edge)
+        d, _ = cKDTree(np.c_[er, ec]).query(np.c_[cr, cc], k=1, distance_upper_bound=reach + 1.0)
+        ok = d <= ro_cell[cr, cc]
+        region[cr[ok], cc[ok]] = True
+    lab, _ = ndimage.label(region, structure=_EIGHT)
+    keep = np.zeros(int(lab.max()) + 1, dtype=bool)
+    keep[np.unique(lab[seeds])] = True
+    keep[0] = False
+    return keep[lab]
+
+
+def _find(ctx, st, tick):
+    """Hole labels (ny, nx): cores (exact D > T), their seed components of {D >= r_o} not touching the grid
+    border, each grown to the union of empty discs of radius r_o cut to {D > r_a}."""
+    D, D4, tc = ctx["D"], ctx["D4"], ctx["tc"]
+    ny, nx = D.shape
+    nty, ntx = ctx["nty"], ctx["ntx"]
+    T, r_o, r_a = st["T"], st["r_o"], st["r_a"]
+    ti, a, tj, b = np.nonzero(D4 > T[:, None, :, None])
+    rows, cols = ti * tc + a, tj * tc + b
+    del ti, a, tj, b
+    tick("cores")
+    rows, cols = _exact_cores(rows, cols, D, T, ctx["xy"], ctx["psub"], ctx["origin"], ctx["c"], tc, ntx, nty)
+    tick("exact cores")
+    labels = np.zeros((ny, nx), dtype=np.int32)
+    if len(rows) == 0:
+        return labels
+    lab, nlab = ndimage.label((D4 >= r_o[:, None, :, None]).reshape(ny, nx), structure=_EIGHT)
+    out_tab = np.zeros(nlab + 1, dtype=bool)
+    out_tab[np.unique(np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]]))] = True
+    out_tab[0] = False
+    keep_tab = np.zeros(nlab + 1, dtype=bool)
+    keep_tab[lab[rows, cols]] = True
+    keep_tab[0] = False
+    keep_tab &= ~out_tab
+    kept = np.flatnonzero(keep_tab)
+    if len(kept) == 0:
+        return labels
+    relabel = np.zeros(nlab + 1, dtype=np.int32)
+    relabel[kept] = np.arange(1, len(kept) + 1, dtype=np.int32)
+    klab = relabel[lab]
+    ts = tc // _SUB
+    reach = int(np.ceil(float(r_o.max()))) + 1
+    tick("seeds")
+    # one small window per detected hole: a loop over the holes (not the gaps), each step vectorised
+    for k, sl in enumerate(ndimage.find_objects(klab), start=1):
+        r0, r1 = max(sl[0].start - reach, 0), min(sl[0].stop + reach, ny)
+        c0, c1 = max(sl[1].start - reach, 0), min(sl[1].stop + reach, nx)
+        w = (slice(r0, r1), slice(c0, c1))
+        rr, cc = np.arange(r0, r1), np.arange(c0, c1)
+        ra_w = r_a[(rr // ts)[:, None], (cc // ts)[None, :]]
+        ro_w = r_o[(rr // tc)[:, None], (cc // tc)[None, :]]
+        mask = (D[w] > ra_w) & ~out_tab[lab[w]]
+        region = _union_of_discs(klab[w] == k, mask, ro_w, reach)
+        region &= labels[w] == 0
+        labels[w][region] = k
+    tick("hole regions")
+    return labels
+
+
+_D_SLACK = 1.5  # D (grid) <= D (exact) + sqrt(2) cells: the nearest occupied cell is at most one cell diagonal off
+
+
+def _exact_cores(rows, cols, D, T, xy, psub, origin, c, tc, ntx, nty):
+    """Keep the core cells whose exact distance to the scan exceeds T: the grid value D over-estimates it by at
+    most ``_D_SLACK`` cells, so only cells with T < D <= T + slack are checked, with a k-d tree of the points
+    of their sub-tiles and of the sub-tiles within reach."""
+    t_cell = T[rows // tc, cols // tc]
+    amb = D[rows, cols] <= t_cell + _D_SLACK
+    if not amb.any():
+        return rows, cols
+    ar, ac, at = rows[amb], cols[amb], t_cell[amb]
+    ts = tc // _SUB
+    reach = int(np.ceil((float(at.max()) + _D_SLACK + 1) / ts))
+    flag = np.zeros((nty * _SUB, ntx * _SUB), dtype=bool)
+    flag[ar // ts, ac // ts] = True
+    flag = ndimage.binary_dilation(flag, structure=_EIGHT, iterations=reach)
+    sel = np.flatnonzero(flag.ravel()[psub])
+    if len(sel) == 0:
+        return rows[~amb], cols[~amb]
+    pts = (xy[sel] - origin) / c
+    d, _ = cKDTree(pts).query(np.c_[ac + 0.5, ar + 0.5], k=1)
+    ok = ~amb
+    ok[np.flatnonzero(amb)[d > at]] = True
+    return rows[ok], cols[ok]
+
+
+def _hole_table(labels, origin, c, D, g_tile, tc):
+    """Per-hole cells, centroid, bbox, depth (max D, grid units) and max D/g, vectorised over the holes."""
+    rr, cc = np.nonzero(labels)
+    lab = labels[rr, cc].astype(np.int64)
+    nh = int(lab.max()) if len(lab) else 0
+    cells = np.bincount(lab, minlength=nh + 1)[1:]
+    if nh == 0:
+        z = np.zeros((0, 2))
+        return {"n": 0, "cells": cells, "centroid": z, "bbox": np.zeros((0, 4)), "depth": np.zeros(0),
+                "vmax": np.zeros(0)}
+    cx = np.bincount(lab, weights=cc, minlength=nh + 1)[1:] / cells
+    cy = np.bincount(lab, weights=rr, minlength=nh + 1)[1:] / cells
+    centroid = np.stack([origin[0] + (cx + 0.5) * c, origin[1] + (cy + 0.5) * c], axis=1)
+    big = np.iinfo(np.int64).max
+    mins = np.full((2, nh + 1), big, dtype=np.int64)
+    maxs = np.full((2, nh + 1), -1, dtype=np.int64)
+    np.minimum.at(mins[0], lab, cc)
+    np.minimum.at(mins[1], lab, rr)
+    np.maximum.at(maxs[0], lab, cc)
+    np.maximum.at(maxs[1], lab, rr)
+    bbox = np.stack([origin[0] + mins[0, 1:] * c, origin[0] + (maxs[0, 1:] + 1) * c,
+                     origin[1] + mins[1, 1:] * c, origin[1] + (maxs[1, 1:] + 1) * c], axis=1)
+    d = D[rr, cc].astype(np.float64)
+    depth = np.zeros(nh + 1)
+    np.maximum.at(depth, lab, d)
+    vmax = np.zeros(nh + 1)
+    if g_tile is not None:
+        np.maximum.at(vmax, lab, d / g_tile[rr // tc, cc // tc])
+    return {"n": nh, "cells": cells.astype(np.int64), "centroid": centroid, "bbox": bbox, "depth": depth[1:],
+            "vmax": vmax[1:]}
+
+
+def grid_like(xy, *, boxes=6) -> bool:
+    """Whether a 2-D sampling is grid-like everywhere: regular (nearest-neighbour distance coefficient of
+    variation below 0.35; Poisson sampling has 0.52) and isotropic (neighbour offsets spread in every direction:
+    anisotropy below 1.5; measured 1.0 for jittered grids, 2.9 for scanlines 5 times denser along than across), in
+    a few boxes of ~16k points around random points: the coefficient of variation over all of them, the isotropy in
+    each (where swaths of scanlines overlap, their lines may look isotropic), with the neighbour statistics the
+    detection uses.
+
+    Parameters
+    ----------
+    xy : ndarray, shape (N, 2)
+    boxes : int
+        Boxes to judge.
+    """
+    xy = np.asarray(xy, dtype=np.float64)
+    rng = np.random.default_rng(0)
+    probe = xy[rng.integers(0, len(xy), size=min(len(xy), 4096))]
+    lo, hi = probe.min(axis=0), probe.max(axis=0)
+    side = float(np.sqrt(max(np.prod(hi - lo), 1e-300) * 16384 / len(xy)))
+    # one pass over the points: their cell in a grid of boxes; the boxes judged are those of random points
+    ncx = int((hi[0] - lo[0]) / side) + 3
+    ncy = int((hi[1] - lo[1]) / side) + 3
+    cell = np.clip(np.floor((xy[:, 1] - lo[1]) / side).astype(np.int64) + 1, 0, ncy - 1) * ncx
+    cell += np.clip(np.floor((xy[:, 0] - lo[0]) / side).astype(np.int64) + 1, 0, ncx - 1)
+    chosen = np.unique(cell[rng.integers(0, len(xy), size=boxes)])
+    flag = np.zeros(ncx * ncy, dtype=bool)
+    flag[chosen] = True
+    near = np.flatnonzero(flag[cell])
+    near = near[np.argsort(cell[near], kind="stable")]
+    starts = np.searchsorted(cell[near], chosen)
+    cvs = []
+    for k in range(len(chosen)):
+        box = xy[near[starts[k]:starts[k + 1] if k + 1 < len(chosen) else len(near)]]
+        if len(box) < 64:
+            continue
+        blo, bhi = box.min(axis=0), box.max(axis=0)
+        ext = bhi - blo
+        c0 = max(float(np.sqrt(max(ext[0] * ext[1], 1e-300) * 64.0 / len(box))), float(ext.max()) / 4096.0, 1e-300)
+        ncx, ncy = int(ext[0] / c0) + 1, int(ext[1] / c0) + 1
+        cid = np.minimum(((box[:, 1] - blo[1]) * (1.0 / c0)).astype(np.int64), ncy - 1) * ncx
+        cid += np.minimum(((box[:, 0] - blo[0]) * (1.0 / c0)).astype(np.int64), ncx - 1)
+        _, nn_cv, anisotropy, _ = _nn_stats(box, cid, ncx, ncy, windows=8, interior=True)
+        if not anisotropy < _GRID_ANISOTROPY:
+            return False
+        cvs.append(nn_cv)
+    # regularity pooled over the boxes (a tilted frame spreads a grid's projection where the surface is steep);
+    # isotropy in each box
+    return bool(cvs) and float(np.mean(cvs)) < _REGULAR_CV
+
+
+def _nn_stats(xy, cid, ncx, ncy, windows=12, seed=0, interior=False):
+    """Median nearest-neighbour distance, its coefficient of variation and the neighbour-offset anisotropy,
+    exact in a few windows of coarse cells (~64 points each): every point of a window's cell and of its 8
+    neighbours is in the tree. Duplicated points are skipped (the nearest *distinct* neighbour counts)."""
+    rng = np.random.default_rng(seed)
+    n = len(xy)
+    pool = np.arange(n)
+    if interior:  # windows whose 8 neighbours lie inside the points' box: none of their neighbours is cut off
+        cy, cx = np.divmod(cid, ncx)
+        pool = np.flatnonzero((cy > 0) & (cy < ncy - 1) & (cx > 0) & (cx < ncx - 1))
+        if len(pool) == 0:
+            pool = np.arange(n)
+    chosen = np.unique(cid[pool[rng.integers(0, len(pool), size=windows)]])
+    cy, cx = np.divmod(chosen, ncx)
+    flag = np.zeros(ncx * ncy, dtype=np.int8)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            yy, xx = cy + dy, cx + dx
+            ok = (yy >= 0) & (yy < ncy) & (xx >= 0) & (xx < ncx)
+            flag[yy[ok] * ncx + xx[ok]] = 1
+    flag[chosen] = 2
+    tag = flag[cid]
+    near = np.flatnonzero(tag > 0)
+    pts = xy[near]
+    q = xy[near[tag[near] == 2]]
+    if len(pts) < 3 or len(q) == 0:
+        return float("nan"), 1.0, 1.0, 0.0
+    k = min(9, len(pts))
+    d, i = cKDTree(pts).query(q, k=k)
+    d = d[:, 1:]
+    i = i[:, 1:]
+    first = np.argmax(d > 0, axis=1)  # nearest distinct neighbour
+    d1 = d[np.arange(len(q)), first]
+    good = d1 > 0
+    if not good.any():
+        return float("nan"), 1.0, 1.0, 0.0
+    d1 = d1[good]
+    med = float(np.median(d1))
+    cv = float(np.std(d1) / max(np.mean(d1), 1e-300))
+    off = (pts[i[good]] - q[good][:, None, :]).reshape(-1, 2)
+    off = off[np.any(off != 0, axis=1)]
+    cov = off.T @ off / max(len(off), 1)
+    w, vec = np.linalg.eigh(cov)
+    aniso = float(np.sqrt(w[1] / max(w[0], 1e-300 * w[1]))) if w[1] > 0 else 1.0
+    direction = float(np.arctan2(vec[1, 1], vec[0, 1]))
+    return med, cv, aniso, direction
