@@ -9,8 +9,6 @@ import os
 import click
 
 
-
-
 def default_workers() -> int:
     try:
         return len(os.sched_getaffinity(0))

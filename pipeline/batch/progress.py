@@ -5,8 +5,6 @@ from __future__ import annotations
 import click
 
 
-
-
 class _Progress:
     """An overall bar and the scans in flight (rich, on a terminal), or one log line per scan."""
 

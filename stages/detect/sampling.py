@@ -91,6 +91,8 @@ class _Clock:
             now = time.perf_counter()
             STAGE_TIMES[stage] = STAGE_TIMES.get(stage, 0.0) + now - self.t
             self.t = now
+
+
 _L1, _L2 = 0.01, 0.001          # tail-fit levels: chance gaps per point above q1, q2
 _R_OPEN = 1.3                   # seed level r_o, in units of the local gap scale g
 _R_AREA = 1.45                  # area level r_a in units of the mean distance to the scan, when not calibrated

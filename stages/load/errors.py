@@ -33,7 +33,6 @@ def _one_line(msg) -> str:
     return " ".join(str(msg).split())
 
 
-
 def _as_points(path, points):
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3:

@@ -516,7 +516,6 @@ IPOPT_OK = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 SOLVERS = ("newton", "ipopt", "least_squares")
 
 
-
 class _SerialBLAS:
     """Context manager: run the loaded OpenBLAS libraries on one thread, then restore their thread counts.
 
