@@ -68,7 +68,6 @@ Measured false-hole rates, areas and timings: ``benchmarks/bench_detect.py`` -> 
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,21 +77,6 @@ from scipy.spatial import cKDTree
 __all__ = ["SamplingHoles", "detect_sampling_holes", "grid_like"]
 
 _EIGHT = np.ones((3, 3), dtype=bool)
-STAGE_TIMES = {}  # stage -> seconds of the last call (filled when PROFILE is True; for the benchmark)
-PROFILE = False
-
-
-class _Clock:
-    def __init__(self):
-        self.t = time.perf_counter()
-
-    def __call__(self, stage):
-        if PROFILE:
-            now = time.perf_counter()
-            STAGE_TIMES[stage] = STAGE_TIMES.get(stage, 0.0) + now - self.t
-            self.t = now
-
-
 _L1, _L2 = 0.01, 0.001          # tail-fit levels: chance gaps per point above q1, q2
 _R_OPEN = 1.3                   # seed level r_o, in units of the local gap scale g
 _R_AREA = 1.45                  # area level r_a in units of the mean distance to the scan, when not calibrated
@@ -455,7 +439,6 @@ def _blocks(a, k):
 
 
 def _statistical(xy, *, cell, false_rate, min_spacings, tile_points, max_cells, return_distance):
-    tick = _Clock()
     n = len(xy)
     x, y = xy[:, 0], xy[:, 1]
     lo = np.array([x.min(), y.min()])
@@ -482,14 +465,13 @@ def _statistical(xy, *, cell, false_rate, min_spacings, tile_points, max_cells, 
         c *= float(np.sqrt(need / max_cells)) * 1.01
     tp = min(tile_points, max(n // 16, 256))  # small clouds: at least ~16 tiles
     tc = _SUB * int(np.clip(np.rint(np.sqrt(tp / rho_med) / c / _SUB), 2, 128))
-    tick("coarse density, nn statistics")
 
     # --- the fine grid, padded to whole tiles
     ntx = -(-(int(ext[0] / c) + 1 + 2 * _MARGIN) // tc)
     nty = -(-(int(ext[1] / c) + 1 + 2 * _MARGIN) // tc)
     nx, ny = ntx * tc, nty * tc
     origin = lo - _MARGIN * c
-    D, _occ, psub = _distance_field(xy, origin, c, ny, nx, tc // _SUB, ntx * _SUB, tick)
+    D, _occ, psub = _distance_field(xy, origin, c, ny, nx, tc // _SUB, ntx * _SUB)
     nsub = np.bincount(psub, minlength=nty * ntx * _SUB * _SUB).reshape(nty * _SUB, ntx * _SUB)
     ntile = nsub.reshape(nty, _SUB, ntx, _SUB).sum(axis=(1, 3))
 
@@ -500,8 +482,8 @@ def _statistical(xy, *, cell, false_rate, min_spacings, tile_points, max_cells, 
                origin=origin, c=c, tc=tc, ntx=ntx, nty=nty, ntile=ntile,
                n=n, false_rate=false_rate, min_spacings=min_spacings, tile_points=tp)
     del _occ
-    st = _tile_stats(ctx, tick)
-    labels = _find(ctx, st, tick)
+    st = _tile_stats(ctx)
+    labels = _find(ctx, st)
 
     g_eff, T, valid, s = st["g_eff"], st["T"], st["valid"], st["s"]
     holes = _hole_table(labels, origin, c, D, g_eff, tc)
@@ -510,7 +492,6 @@ def _statistical(xy, *, cell, false_rate, min_spacings, tile_points, max_cells, 
     else:
         chance = np.zeros(0)
 
-    tick("hole table")
     wts = ntile.ravel().astype(np.float64)
     return SamplingHoles(
         cell=c, grid_origin=origin, shape=(ny, nx), labels=labels, n_holes=holes["n"],
@@ -528,7 +509,7 @@ def _statistical(xy, *, cell, false_rate, min_spacings, tile_points, max_cells, 
         distance=(D * np.float32(c)) if return_distance else None)
 
 
-def _distance_field(xy, origin, c, ny, nx, ts, nsx, tick):
+def _distance_field(xy, origin, c, ny, nx, ts, nsx):
     """D (float32, grid units): distance from each cell centre to the point kept by its nearest occupied cell
     (nearest by EDT over cell centres), the occupancy (ny, nx) and every point's sub-tile index (sub-tiles of
     ``ts`` cells, ``nsx`` per row)."""
@@ -559,9 +540,7 @@ def _distance_field(xy, origin, c, ny, nx, ts, nsx, tick):
     psub = iy
     del ix
     occ = occ.reshape(ny, nx)
-    tick("gridding")
     jy, jx = ndimage.distance_transform_edt(~occ, return_distances=False, return_indices=True)
-    tick("edt")
     if big:
         jy = jy.astype(np.int64)
     jy *= itype(nx)
@@ -579,7 +558,6 @@ def _distance_field(xy, origin, c, ny, nx, ts, nsx, tick):
     dx += dy
     del dy
     D = np.sqrt(dx, out=dx)
-    tick("distance")
     return D, occ, psub
 
 
@@ -596,7 +574,7 @@ def _tail_rate(v, st):
         return np.where(v > q2, 0.0, l2)
 
 
-def _tile_stats(ctx, tick):
+def _tile_stats(ctx):
     """Per-tile spacing, gap scale and levels (grid units), the tail fit and the area calibration."""
     D, D4, tc, ntx, nty, ntile = (ctx[k] for k in ("D", "D4", "tc", "ntx", "nty", "ntile"))
     c = ctx["c"]
@@ -654,7 +632,6 @@ def _tile_stats(ctx, tick):
     g = np.minimum(g, _LIMIT * ndimage.median_filter(g, size=3, mode="nearest"))
     s = np.minimum(s, _LIMIT * ndimage.median_filter(s, size=3, mode="nearest"))
     s_eff = ndimage.maximum_filter(s, size=3, mode="nearest")
-    tick("spacing, gap scale")
 
     # --- exact distances in a sample of tiles: the largest gaps, and the grid's bias on g. The grid distance
     # exceeds the exact one by an error of the cell's scale, D_grid^2 ~ D^2 + k cell^2; k is measured there and
@@ -692,7 +669,6 @@ def _tile_stats(ctx, tick):
         st = {"l1": l1, "l2": l2, "q1": q1, "q2": q2, "beta": _LN10, "n_s": n_s, "poisson": True,
               "t_star": float(np.sqrt(max(u, 0.0) / _LN10))}
     t_star = st["t_star"]
-    tick("tail fit")
 
     # --- levels (grid units): threshold T, seed level r_o; expected false holes at T
     r_o = _R_OPEN * g_grid  # seeds are cut from the grid distance
@@ -715,14 +691,12 @@ def _tile_stats(ctx, tick):
     valid_s = (nd_s >= 0.25 * ts * ts) & _blocks(valid, _SUB)
     mean_s = (_fill_nearest(np.where(valid_s, sd_s / np.maximum(nd_s, 1), 0.0), valid_s) if valid_s.any()
               else _blocks(mean_t, _SUB))
-    tick("thresholds")
 
     # --- area level r_a = f x mean distance, f calibrated on synthetic holes in interior hole-free tiles
     inner = ndimage.minimum_filter(valid, size=3, mode="constant", cval=False)
     inner &= fp >= 0.9 * area_t
     inner &= D4.max(axis=(1, 3)) <= T
     f_area, n_cal = _calibrate_area(ctx, r_o, inner, mean_t, s * c)
-    tick("area calibration")
     if f_area is None:
         f_area = _R_AREA
     r_a = np.minimum(f_area * mean_s, 0.95 * r_o_sub)
@@ -932,7 +906,7 @@ def _union_of_discs(seeds, mask, ro_cell, reach):
     return keep[lab]
 
 
-def _find(ctx, st, tick):
+def _find(ctx, st):
     """Hole labels (ny, nx): cores (exact D > T), their seed components of {D >= r_o} not touching the grid
     border, each grown to the union of empty discs of radius r_o cut to {D > r_a}."""
     D, D4, tc = ctx["D"], ctx["D4"], ctx["tc"]
@@ -942,9 +916,7 @@ def _find(ctx, st, tick):
     ti, a, tj, b = np.nonzero(D4 > T[:, None, :, None])
     rows, cols = ti * tc + a, tj * tc + b
     del ti, a, tj, b
-    tick("cores")
     rows, cols = _exact_cores(rows, cols, D, T, ctx["xy"], ctx["psub"], ctx["origin"], ctx["c"], tc, ntx, nty)
-    tick("exact cores")
     labels = np.zeros((ny, nx), dtype=np.int32)
     if len(rows) == 0:
         return labels
@@ -964,7 +936,6 @@ def _find(ctx, st, tick):
     klab = relabel[lab]
     ts = tc // _SUB
     reach = int(np.ceil(float(r_o.max()))) + 1
-    tick("seeds")
     # one small window per detected hole: a loop over the holes (not the gaps), each step vectorised
     for k, sl in enumerate(ndimage.find_objects(klab), start=1):
         r0, r1 = max(sl[0].start - reach, 0), min(sl[0].stop + reach, ny)
@@ -977,7 +948,6 @@ def _find(ctx, st, tick):
         region = _union_of_discs(klab[w] == k, mask, ro_w, reach)
         region &= labels[w] == 0
         labels[w][region] = k
-    tick("hole regions")
     return labels
 
 
