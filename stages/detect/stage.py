@@ -55,13 +55,15 @@ def find_holes(known, *, ring_width=3):
     relabel = np.zeros(n + 1, dtype=np.int32)
     relabel[keep] = np.arange(1, len(keep) + 1, dtype=np.int32)
     labels = relabel[labels]
+    return labels, _windows(labels, ring_width)
+
+
+def _windows(labels, ring_width):
+    """Per label 1..K: its bounding box grown by ``ring_width`` cells, clipped to the grid."""
     ny, nx = labels.shape
-    windows = []
-    for sl in ndimage.find_objects(labels):
-        rows, cols = sl
-        windows.append((slice(max(rows.start - ring_width, 0), min(rows.stop + ring_width, ny)),
-                        slice(max(cols.start - ring_width, 0), min(cols.stop + ring_width, nx))))
-    return labels, windows
+    return [(slice(max(rows.start - ring_width, 0), min(rows.stop + ring_width, ny)),
+             slice(max(cols.start - ring_width, 0), min(cols.stop + ring_width, nx)))
+            for rows, cols in ndimage.find_objects(labels)]
 
 
 def sampling_labels(field: HeightField, local_xy, *, ring_width=3, false_rate=1e-6, min_spacings=3.0):
@@ -110,10 +112,7 @@ def sampling_labels(field: HeightField, local_xy, *, ring_width=3, false_rate=1e
     ids = np.flatnonzero(present)
     relabel[ids[np.argsort(first[ids], kind="stable")]] = np.arange(1, len(ids) + 1, dtype=np.int32)
     labels = relabel[labels]
-    windows = []
-    for rows, cols in ndimage.find_objects(labels):
-        windows.append((slice(max(rows.start - ring_width, 0), min(rows.stop + ring_width, ny)),
-                        slice(max(cols.start - ring_width, 0), min(cols.stop + ring_width, nx))))
+    windows = _windows(labels, ring_width)
     detection = {"gaps": "sampling", **{k: v for k, v in det.summary().items() if k not in ("holes", "tail")},
                  "found": int(det.n_holes), "below_cell": int(det.n_holes - present.sum())}
     return labels, windows, detection

@@ -407,9 +407,9 @@ class FillAuto(FillStage):
                   "problems": [p[-1] for p in problems], "reason": reason}
         if blend:
             params["cv_rmse_blend"] = weights.get("_cv", None)
-        out = self.make_patch(field, hole, patch.surface, mask=patch.mask, params=params, target=patch.target,
-                              achieved=patch.achieved, extra={**patch.extra, "auto_cv": errors})
-        return replace(out, reason=patch.reason) if patch.reason else out  # the candidate's own note
+        return self.make_patch(field, hole, patch.surface, mask=patch.mask, params=params, target=patch.target,
+                               achieved=patch.achieved, extra={**patch.extra, "auto_cv": errors},
+                               reason=patch.reason)  # the candidate's own note
 
 
 class BlendSurface:

@@ -121,13 +121,14 @@ class FillStage(Stage):
             raise err
 
     def make_patch(self, field: HeightField, hole: Hole, surface, *, mask=None, params=None, target=None,
-                   achieved=None, extra=None) -> Patch:
-        """A Patch whose heights are ``surface`` at the centres of ``mask`` (default: the hole's cells)."""
+                   achieved=None, extra=None, reason=None) -> Patch:
+        """A Patch whose heights are ``surface`` at the centres of ``mask`` (default: the hole's cells); ``reason``
+        is a note on a filled patch (e.g. a constraint not applied)."""
         mask = hole.mask if mask is None else mask
         centres = hole_region(field, hole, mask).cell_centers
         return Patch(hole_id=hole.id, method=self.name, params=dict(self.values) if params is None else params,
                      surface=surface, mask=mask, heights=np.asarray(surface(centres), dtype=float),
-                     target=target or {}, achieved=achieved or {}, extra=extra or {})
+                     target=target or {}, achieved=achieved or {}, reason=reason, extra=extra or {})
 
 
 class ClippedSurface:

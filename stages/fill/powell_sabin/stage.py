@@ -15,8 +15,6 @@ Only the points inside this hole's H* are used (others belong to other holes or 
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 
 from stages.base import Option
@@ -122,6 +120,5 @@ class FillPowellSabin(FillStage):
         mask = hole.mask | in_h
         params = {**dict(self.values), **info["params"]}
         params["curvature_used"] = len(info.get("target", {}).get("curvature", []))
-        patch = self.make_patch(field, hole, surface, mask=mask, params=params, target=info["target"],
-                                achieved=info["achieved"])
-        return dataclasses.replace(patch, reason=info["note"]) if info["note"] else patch
+        return self.make_patch(field, hole, surface, mask=mask, params=params, target=info["target"],
+                               achieved=info["achieved"], reason=info["note"] or None)

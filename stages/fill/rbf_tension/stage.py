@@ -3,8 +3,6 @@ fitted locally to the raw ring points of each hole (kernel beside it: :mod:`.ker
 
 from __future__ import annotations
 
-import dataclasses
-
 from stages.base import Option
 from stages.fill.contract import FillStage, hole_region, rim_plane, ring_points
 from stages.validate import OptionError, auto_or, integer, list_of, none_or, number
@@ -59,13 +57,11 @@ class FillRBFTension(FillStage):
                                       seed=self["seed"])
         v_target = info["target"].get("volume")
         params = {**{k: v for k, v in self.values.items()}, **info["params"]}
-        patch = self.make_patch(field, hole, surface, params=params,
-                                target={"volume": None if v_target is None else v_target - under_plane},
-                                extra={"cv": info.get("cv")})
         skipped = (info.get("cv") or {}).get("skipped")
-        if skipped:
-            # too few ring points to hold any out: the kernel took its default tension and smoothing (in params)
+        if skipped:  # too few ring points to hold any out: the kernel took its default tension and smoothing
             params["cv"] = f"skipped: {skipped}"
-            return dataclasses.replace(patch, params=params, reason=f"cross-validation skipped ({skipped}): "
-                                                                    "default tension and smoothing")
-        return patch
+        return self.make_patch(field, hole, surface, params=params,
+                               target={"volume": None if v_target is None else v_target - under_plane},
+                               extra={"cv": info.get("cv")},
+                               reason=f"cross-validation skipped ({skipped}): default tension and smoothing"
+                               if skipped else None)
