@@ -25,11 +25,14 @@ BENCHMARKS = {
     "batch": ["bench_batch.py"],
     "robustness": ["bench_robustness.py"],
     "fidelity": ["fidelity.py"],
+    "fidelity_objects": ["fidelity_objects.py"],
     "centre_heights": ["centre_heights.py"],
     "io": ["bench_io.py"],
     "fuzz": ["fuzz.py", "--seconds", "30"],  # after robustness: it writes the fuzzing section of robustness.md
     "demo": ["bench_demo.py"],
     "detect": ["bench_detect.py"],
+    "boundary": ["bench_boundary.py"],
+    "objects": ["bench_objects.py"],
 }
 
 

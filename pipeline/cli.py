@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import click
+import numpy as np
 
 from stages.base import StageError
 from stages.load import SUPPORTED_EXTENSIONS, ScanReadError, ScanWriteError
@@ -110,28 +111,45 @@ def _check_scan_path(path: Path, param_hint: str):
 @friendly_errors
 def inspect_cmd(scan, config, as_json, png):
     """Load SCAN, project it to a height field and list its holes."""
-    from .runner import hole_summary, inspect, resolve_pipeline
+    from .runner import inspect, resolve_pipeline
 
     pipe = resolve_pipeline(config)
     found = inspect(scan, pipe)
     for w in found.warnings:
         click.echo(f"scanmend: warning: {w}", err=True)
-    rows = [dict(hole_summary(h, found.field, found.scan), skip_reason=h.skip_reason) for h in found.holes]
+    if found.sites is None:
+        reasons = [h.skip_reason for h in found.holes]
+    else:  # a hole with no height field is closed by 3D fairing at repair (stitch.fair), not skipped
+        fair = pipe["stitch"]["fair"]
+        reasons = [None if s.skip_reason is None else f"3D fairing: {s.skip_reason}"
+                   if fair and s.fair_faces is not None else s.skip_reason for s in found.sites]
+    rows = [dict(r, skip_reason=why) for r, why in zip(found.hole_rows(), reasons)]
     f = found.field
     if png is not None:
-        from stages.export.preview import render_hole_map
+        from stages.export.preview import render_hole_map, render_object_preview
         from stages.load import atomic_write
 
-        atomic_write(png, lambda tmp: render_hole_map(tmp, f, found.holes, title=Path(scan).name),
-                     protect=[scan])
+        if found.sites is None:
+            def draw(tmp):
+                render_hole_map(tmp, f, found.holes, title=Path(scan).name)
+        else:  # a frame per hole: the object in 3D, seen along the holes' frames
+            def draw(tmp):
+                render_object_preview(tmp, found.scan, found.scan, found.sites,
+                                      mesh=None if found.scan.is_mesh else (found.scan.points, np.zeros((0, 3), int)))
+        atomic_write(png, draw, protect=[scan])
     if as_json:
-        click.echo(json.dumps({"input": str(scan), "points": found.scan.n_points, "cell_size": f.cell_size,
+        click.echo(json.dumps({"input": str(scan), "points": found.scan.n_points, "frames": found.frames,
+                               "cell_size": f.cell_size,
                                "grid": list(f.shape), "spacing": f.spacing, "normal": f.frame.normal.tolist(),
                                "folded_fraction": f.folded_fraction, "detection": found.detection,
                                "holes": rows}, indent=2))
         return
-    click.echo(f"{scan}: {found.scan.n_points} points, grid {f.shape[0]}x{f.shape[1]} cells of "
-               f"{f.cell_size:.4g}, {len(rows)} hole(s)")
+    if found.sites is None:
+        click.echo(f"{scan}: {found.scan.n_points} points, grid {f.shape[0]}x{f.shape[1]} cells of "
+                   f"{f.cell_size:.4g}, {len(rows)} hole(s)")
+    else:
+        click.echo(f"{scan}: {found.scan.n_points} points, a frame per hole ({found.frames['why']}), "
+                   f"{len(rows)} hole(s), {found.detection['border_loops']} open border loop(s)")
     d = found.detection
     if d.get("gaps") == "sampling":  # the cell rule has no parameter but the cell size, shown above
         click.echo(f"  detection: local spacing {d['local_spacing_median']:.4g} (median), threshold "
@@ -143,7 +161,8 @@ def inspect_cmd(scan, config, as_json, png):
             c = ", ".join(f"{v:.4f}" for v in r["centroid"])
             lo = ", ".join(f"{v:.3f}" for v in r["bbox"][0])
             hi = ", ".join(f"{v:.3f}" for v in r["bbox"][1])
-            skip = f"  (skip: {r['skip_reason']})" if r["skip_reason"] else ""
+            skip = "" if not r["skip_reason"] else f"  ({r['skip_reason']})" if r["skip_reason"].startswith(
+                "3D fairing") else f"  (skip: {r['skip_reason']})"
             click.echo(f"{r['id']:>4} {r['cells']:>7} {r['area']:>11.5g}  {c:<38} ({lo}) .. ({hi}){skip}")
 
 

@@ -12,6 +12,8 @@ import numpy as np
 from stages.types import HeightField, Hole, Patch, Scan
 
 from .config import DEFAULT_CONFIG, Pipeline, build_pipeline, load_config
+from .fill_pool import fill_holes
+from .objects import find_cloud_sites, find_sites, wants_local_frames
 
 __all__ = ["RepairResult", "InspectResult", "resolve_pipeline", "inspect", "repair", "FOLDED_WARN"]
 
@@ -26,6 +28,14 @@ class InspectResult:
     warnings: list[str]
     timings: dict
     detection: dict = dc_field(default_factory=dict)  # the parameters detect used (local spacing, threshold)
+    sites: list | None = None  # object scans: one Site per hole, each with its own frame (None: one frame)
+    frames: dict = dc_field(default_factory=dict)  # which path was taken and why
+
+    def hole_rows(self) -> list[dict]:
+        """Per hole: id, cells, area, centroid and bbox in scan coordinates (and its frame, for local frames)."""
+        if self.sites is None:
+            return [hole_summary(h, self.field, self.scan) for h in self.holes]
+        return [site_summary(s, self.scan) for s in self.sites]
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,15 +99,36 @@ def inspect(scan_or_path, pipeline: Pipeline, *, progress: Callable[[str], None]
     t = time.perf_counter()
     field = pipeline["project"].run(scan)
     timings["project"] = time.perf_counter() - t
+    local, why = wants_local_frames(pipeline["project"], scan, field, FOLDED_WARN)
+    frames = {"mode": "local" if local else "global", "why": why}
+    warnings = [f"{scan.label}: {w}" for w in scan.warnings]
+    if local:
+        t = time.perf_counter()
+        if scan.is_mesh:
+            sites, borders = find_sites(scan, pipeline["project"], pipeline["detect"])
+            detection = {"gaps": "mesh boundary loops", "found": len(sites), "border_loops": borders,
+                         "borders": pipeline["detect"]["borders"],
+                         "rule": "a welded boundary loop, unless it encloses most of its part's area in its own "
+                                 "plane (the open border)" if pipeline["detect"]["borders"] == "auto" else
+                                 "every welded boundary loop"}
+        else:
+            sites, borders = find_cloud_sites(scan, pipeline["project"], pipeline["detect"])
+            detection = {"gaps": "cloud boundary points", "found": len(sites), "border_loops": borders,
+                         "borders": pipeline["detect"]["borders"], "false_rate": pipeline["detect"]["false_rate"],
+                         "rule": "a group of boundary points (a wide angular gap among the neighbours in the "
+                                 "tangent plane) around an empty disc deeper than the local sampling explains"}
+        timings["detect"] = time.perf_counter() - t
+        holes = [s.hole for s in sites if s.hole is not None]
+        return InspectResult(scan=scan, field=field, holes=holes, warnings=warnings, timings=timings,
+                             detection=detection, sites=sites, frames=frames)
     t = time.perf_counter()
     holes, detection = pipeline["detect"].detect(scan, field)
     timings["detect"] = time.perf_counter() - t
-    warnings = [f"{scan.label}: {w}" for w in scan.warnings]
     if field.folded_fraction > FOLDED_WARN:
         warnings.append(f"{scan.label}: not 2.5D over the chosen frame: {100 * field.folded_fraction:.1f}% of "
                         "cells hold several surfaces (a closed or overhanging object); fills may be wrong there")
     return InspectResult(scan=scan, field=field, holes=holes, warnings=warnings, timings=timings,
-                         detection=_plain(detection))
+                         detection=_plain(detection), frames=frames)
 
 
 def hole_summary(hole: Hole, field: HeightField, scan: Scan) -> dict:
@@ -109,6 +140,24 @@ def hole_summary(hole: Hole, field: HeightField, scan: Scan) -> dict:
     corners = field.frame.to_scan(np.array([[x0, y0, z], [x1, y0, z], [x0, y1, z], [x1, y1, z]]))
     return {"id": hole.id, "cells": hole.cells, "area": hole.area, "centroid": c.tolist(),
             "bbox": [corners.min(axis=0).tolist(), corners.max(axis=0).tolist()]}
+
+
+def site_summary(site, scan: Scan) -> dict:
+    """As :func:`hole_summary`, for a hole in a frame of its own, with that frame (normal, origin)."""
+    if site.hole is not None:
+        entry = hole_summary(site.hole, site.field, site.scan)
+    else:
+        rim = scan.points[site.rim]
+        c = rim.mean(axis=0)
+        fan = 0.5 * float(np.linalg.norm(np.cross(rim - c, np.roll(rim, -1, axis=0) - c), axis=1).sum())
+        # no cells: the area spanned by the rim (a fan from its centroid)
+        entry = {"id": site.id, "cells": 0, "area": fan, "centroid": c.tolist(),
+                 "bbox": [rim.min(axis=0).tolist(), rim.max(axis=0).tolist()]}
+    entry["rim_vertices"] = int(len(site.rim))
+    if site.field is not None:
+        entry["frame"] = {"normal": site.field.frame.normal.tolist(), "origin": site.field.frame.origin.tolist(),
+                          "cell_size": site.field.cell_size, "neighbourhood_points": int(len(site.indices))}
+    return entry
 
 
 def repair(scan_or_path, config=None, *, method=None, settings=None, outdir=None, stem=None,
@@ -131,21 +180,17 @@ def repair(scan_or_path, config=None, *, method=None, settings=None, outdir=None
     **overrides
         ``STAGE__KEY=value`` (e.g. ``project__cell_size=0.5``, ``detect__ring_width=4``).
     """
-    from pipeline import __version__
-
     pipe = resolve_pipeline(config, method=method, settings=_settings(settings, overrides))
     say = progress or (lambda msg: None)
     t_all = time.perf_counter()
     found = inspect(scan_or_path, pipe, progress=say)
     scan, field, holes, timings = found.scan, found.field, found.holes, dict(found.timings)
     fill = pipe["fill"]
+    if found.sites is not None:
+        return _repair_local(found, pipe, say, timings, t_all, outdir, stem)
     to_fill = [h for h in holes if h.skip_reason is None]
     t = time.perf_counter()
-    patches = []
-    for k, hole in enumerate(to_fill, start=1):
-        if k == 1 or k % 50 == 0 or k == len(to_fill):
-            say(f"filling hole {k}/{len(to_fill)} with {fill.name}")
-        patches.append(fill.run(scan, field, hole))
+    patches = fill_holes(fill, [(scan, field, hole) for hole in to_fill], workers=fill["workers"], progress=say)
     timings["fill"] = time.perf_counter() - t
     say("stitching")
     t = time.perf_counter()
@@ -170,32 +215,94 @@ def repair(scan_or_path, config=None, *, method=None, settings=None, outdir=None
                          target=_plain(p.target), achieved=_plain(p.achieved), seconds=p.seconds,
                          points_added=note.get("points_added", 0))
         hole_reports.append(entry)
-    report = {
+    report = _report(found, pipe, stitched, timings, hole_reports)
+    return _finish(found, pipe, stitched, patches, report, timings, t_all, outdir, stem, say)
+
+
+def _report(found, pipe, stitched, timings, hole_reports) -> dict:
+    """The report written to ``<stem>.report.json``; ``timings`` is filled in to the end."""
+    from pipeline import __version__
+
+    scan, field = found.scan, found.field
+    return {
         "input": str(scan.source) if scan.source is not None else None,
         "version": __version__,
         "config": pipe.describe(),
         "points_in": scan.n_points,
         "points_added": stitched.points_added,
-        "faces": int(len(stitched.scan.faces)),
-        "frame": {"normal": field.frame.normal.tolist(), "origin": field.frame.origin.tolist(),
+        "faces": int(len(stitched.mesh[1]) if stitched.mesh is not None else len(stitched.scan.faces)),
+        "frame": {"mode": found.frames["mode"], "why": found.frames["why"],
+                  "normal": field.frame.normal.tolist(), "origin": field.frame.origin.tolist(),
                   "cell_size": field.cell_size, "grid": list(field.shape), "spacing": field.spacing,
                   "folded_fraction": field.folded_fraction},
         "detection": found.detection,
+        "meshing": stitched.meshing,
         "timings": timings,
         "holes": hole_reports,
         "warnings": found.warnings,
     }
+
+
+def _finish(found, pipe, stitched, patches, report, timings, t_all, outdir, stem, say) -> RepairResult:
+    """Export (with ``outdir``) and the result."""
+    scan, field, holes = found.scan, found.field, found.holes
     outputs = []
     if outdir is not None:
         say("exporting")
         t = time.perf_counter()
         stem = stem or (scan.source.stem if scan.source is not None else "scan")
         timings["total"] = time.perf_counter() - t_all  # the report is written by export: its time is not in it
-        outputs = pipe["export"].run(scan, stitched, field, holes, patches, report, outdir, stem)
+        outputs = pipe["export"].run(scan, stitched, field, holes, patches, report, outdir, stem,
+                                     sites=found.sites)
         timings["export"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t_all
-    return RepairResult(scan=stitched.scan, mesh=(stitched.scan.points, stitched.scan.faces), patches=patches,
-                        holes=holes, field=field, report=report, outputs=outputs)
+    mesh = stitched.mesh if stitched.mesh is not None else (stitched.scan.points, stitched.scan.faces)
+    return RepairResult(scan=stitched.scan, mesh=mesh, patches=patches, holes=holes, field=field, report=report,
+                        outputs=outputs)
+
+
+def _repair_local(found, pipe, say, timings, t_all, outdir, stem) -> RepairResult:
+    """:func:`repair` for object scans: each hole filled in its own frame, the patches joined in 3D."""
+    scan, fill = found.scan, pipe["fill"]
+    todo = [s for s in found.sites if s.hole is not None and s.skip_reason is None]
+    t = time.perf_counter()
+    patches = fill_holes(fill, [(site.scan, site.field, site.hole) for site in todo], workers=fill["workers"],
+                         progress=say)
+    timings["fill"] = time.perf_counter() - t
+    say("stitching")
+    t = time.perf_counter()
+    stitched = pipe["stitch"].run_local(scan, found.sites, patches)
+    timings["stitch"] = time.perf_counter() - t
+    by_id = {p.hole_id: p for p in patches}
+    hole_reports = []
+    for site in found.sites:
+        entry = site_summary(site, scan)
+        p = by_id.get(site.id)
+        note = stitched.per_hole.get(site.id, {})
+        added = note.get("points_added", 0)
+        if site.skip_reason is not None and note.get("fair"):
+            entry.update(method="stitch (3D fairing)", status="fallback", reason=f"{site.skip_reason}; {note['note']}",
+                         params={}, target={}, achieved={}, seconds=0.0, points_added=added)
+        elif site.skip_reason is not None:
+            reason = f"{site.skip_reason}; {note['note']}" if note.get("note") else site.skip_reason
+            entry.update(method=None, status="skipped", reason=reason, params={}, target={}, achieved={},
+                         seconds=0.0, points_added=0)
+        elif p is None:  # a loop smaller than a cell: closed by its rim alone, or left open with the reason
+            closed = "faces_added" in note
+            entry.update(method="stitch (rim only)" if closed else None, status="filled" if closed else "skipped",
+                         reason=note.get("note"), params={}, target={}, achieved={}, seconds=0.0, points_added=0)
+        else:
+            reason, status = p.reason, p.status
+            if note.get("note") and status != "failed":
+                reason = f"{reason}; {note['note']}" if reason else note["note"]
+                if "faces_added" not in note:
+                    status = "skipped"  # filled, but the patch could not join the mesh
+            entry.update(method=p.method, status=status, reason=reason, params=_plain(p.params),
+                         target=_plain(p.target), achieved=_plain(p.achieved), seconds=p.seconds,
+                         points_added=added)
+        hole_reports.append(entry)
+    report = _report(found, pipe, stitched, timings, hole_reports)
+    return _finish(found, pipe, stitched, patches, report, timings, t_all, outdir, stem, say)
 
 
 def _plain(d):

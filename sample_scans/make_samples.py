@@ -3,8 +3,10 @@
 
 Synthetic height-field scans of the seed papers' test functions (``sample_scans/paper_surfaces.py``, which also gives
 their ground truth) with the papers' holes plus a few extra holes, sampled like a scanner (jittered grid,
-Gaussian noise of 0.2 % of the height range); and two real scans that ship inside installed dependencies:
-pymeshlab's laser range scan ``face000.ply`` and scikit-image's Middlebury disparity map of a motorcycle.
+Gaussian noise of 0.2 % of the height range); two real scans that ship inside installed dependencies:
+pymeshlab's laser range scan ``face000.ply`` and scikit-image's Middlebury disparity map of a motorcycle; and an
+object scan, pymeshlab's watertight bunny with ball-shaped holes cut on every side (``bunny_holes.ply``, ground
+truth in ``objects.py``).
 
 Usage::
 
@@ -210,11 +212,47 @@ def write_motorcycle(path, stride=3):
     return len(pts), f"real ({len(inner)} interior gaps, {big} of >= 20 cells; {len(border[border > 0])} at the border)"
 
 
+# Object scan: pymeshlab's watertight bunny (y up) with holes cut out; ground truth from objects.py
+# (side of the object, direction the hole faces, ball radius in bunny units: bounding-box diagonal 1.0)
+BUNNY_HOLES = [("top", (0, 1, 0), 0.06), ("flank +x", (1, 0, 0), 0.045), ("underside", (0, -1, 0), 0.08),
+               ("flank -x", (-1, 0, 0), 0.035), ("front +z", (0, 0, 1), 0.05)]
+BUNNY_SEED = 3
+
+
+def bunny_holes_mesh():
+    """The bunny with :data:`BUNNY_HOLES` cut out (see ``objects.cut_ball_holes``).
+
+    Returns
+    -------
+    vertices : ndarray, shape (V, 3)
+    faces : ndarray, shape (F, 3), int64
+    removed : ndarray, shape (R, 3)
+        The vertices cut out (the truth inside the holes).
+    centres : ndarray, shape (H, 3)
+    """
+    import objects
+
+    b = objects.bunny()
+    radii = [r for _, _, r in BUNNY_HOLES]
+    centres = objects.choose_hole_centres(b.vertices, b.faces, radii, seed=BUNNY_SEED,
+                                          directions=[d for _, d, _ in BUNNY_HOLES])
+    v, f, removed = objects.cut_ball_holes(b.vertices, b.faces, centres, radii)
+    return v, f, removed, centres
+
+
+def write_bunny_holes(path):
+    """The bunny with five holes as a binary PLY mesh, float32 coordinates (the OBJ's 6 decimals), 1 MB."""
+    v, f, removed, _ = bunny_holes_mesh()
+    write_mesh(path, v, f, precision="float")
+    sides = ", ".join(n for n, _, _ in BUNNY_HOLES)
+    return len(v), f"{len(BUNNY_HOLES)} cut ({sides}); {len(removed)} vertices removed"
+
+
 # ---------------------------------------------------------------------------------------------------------------
 
 
 def all_names():
-    return [s["name"] for s in SYNTHETIC] + ["face000.ply", "motorcycle_disp.ply"]
+    return [s["name"] for s in SYNTHETIC] + ["face000.ply", "motorcycle_disp.ply", "bunny_holes.ply"]
 
 
 def main(argv=None):
@@ -235,6 +273,8 @@ def main(argv=None):
     rows.append(("face000.ply", n, holes))
     n, holes = write_motorcycle(out / "motorcycle_disp.ply")
     rows.append(("motorcycle_disp.ply", n, holes))
+    n, holes = write_bunny_holes(out / "bunny_holes.ply")
+    rows.append(("bunny_holes.ply", n, holes))
 
     total = 0
     print(f"{'file':<22} {'points':>7} {'size':>9}  holes")

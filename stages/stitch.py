@@ -13,9 +13,9 @@ from scipy.spatial import cKDTree
 from .base import Option, Stage
 from .fill.contract import hole_region
 from .types import HeightField, Hole, Patch, Scan
-from .validate import integer, number
+from .validate import boolean, integer, number
 
-__all__ = ["Stitch", "Stitched", "boundary_edges", "boundary_loops", "edge_manifold", "triangulate_cloud",
+__all__ = ["Stitch", "Stitched", "boundary_edges", "boundary_loops", "edge_manifold", "triangulate_cloud", "close_loop",
            "hole_samples"]
 
 
@@ -30,11 +30,18 @@ class Stitched:
     points_added : int
     per_hole : dict
         hole id -> {"points_added": int, "note": str or None}.
+    mesh : tuple or None
+        For a point cloud of an object: the surface reconstructed from the repaired points, (vertices (V, 3),
+        faces (F, 3)); ``scan.faces`` is then None.
+    meshing : str or None
+        How ``mesh`` was made.
     """
 
     scan: Scan
     points_added: int
     per_hole: dict = dc_field(default_factory=dict)
+    mesh: tuple | None = None  # (vertices (V, 3), faces (F, 3)) when the mesh is a reconstruction, not on the points
+    meshing: str | None = None  # how that mesh was made
 
 
 def _edge_keys(faces):
@@ -147,16 +154,21 @@ def triangulate_cloud(xy, *, max_edge, min_angle_deg=10.0, peel_rounds=20):
     return tri[cross != 0]
 
 
-def hole_samples(region, spacing, *, seed):
-    """Jittered-grid sites at ``spacing`` inside a CellRegion (no visible grid: each site moves up to 0.35 of
-    the spacing), shape (K, 2)."""
-    x0, x1, y0, y1 = region.bounds
+def _jittered_sites(lo, hi, spacing, *, seed):
+    """Jittered-grid sites at ``spacing`` over the box ``lo``..``hi`` (2,) (no visible grid: each site moves up
+    to 0.35 of the spacing), shape (K, 2)."""
     rng = np.random.default_rng(seed)
-    xs = np.arange(x0 + spacing / 2, x1, spacing)
-    ys = np.arange(y0 + spacing / 2, y1, spacing)
+    xs = np.arange(lo[0] + spacing / 2, hi[0], spacing)
+    ys = np.arange(lo[1] + spacing / 2, hi[1], spacing)
     gx, gy = np.meshgrid(xs, ys)
     pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
-    pts = pts + rng.uniform(-0.35, 0.35, pts.shape) * spacing
+    return pts + rng.uniform(-0.35, 0.35, pts.shape) * spacing
+
+
+def hole_samples(region, spacing, *, seed):
+    """Jittered-grid sites at ``spacing`` inside a CellRegion, shape (K, 2)."""
+    x0, x1, y0, y1 = region.bounds
+    pts = _jittered_sites((x0, y0), (x1, y1), spacing, seed=seed)
     return pts[region.contains(pts)]
 
 
@@ -170,6 +182,9 @@ class Stitch(Stage):
         Option("min_angle", 10.0, "point clouds: peel border triangles with a smaller angle (degrees)",
                lambda v, *, name: number(v, name=name, min=0, max=30)),
         Option("seed", 0, "seed of the jitter of new points", lambda v, *, name: integer(v, name=name, min=0)),
+        Option("fair", True, "object scans: close a hole that is a height field in no frame (a loop round a thin "
+               "part) by 3D fairing of a disc patch, without the fill's targets",
+               lambda v, *, name: boolean(v, name=name)),
     )
 
     def run(self, scan: Scan, field: HeightField, holes: list[Hole], patches: list[Patch]) -> Stitched:
@@ -245,6 +260,19 @@ class Stitch(Stage):
         out = Scan(points=points, colors=colors, normals=normals, intensity=intensity, faces=faces,
                    source=scan.source, format=scan.format, synthetic=synthetic, las=scan.las)
         return Stitched(scan=out, points_added=int(len(new_local)), per_hole=per_hole)
+
+    def run_local(self, scan: Scan, sites, patches) -> Stitched:
+        """Object scans: join each hole's patch to the mesh in 3D.
+
+        Per site (:class:`pipeline.objects.Site`), new points at the rim's edge length in the hole's cells and
+        inside the rim (as projected on the site's frame), heights from the patch; the rim and the new points are
+        triangulated with the rim's edges kept, and the patch's faces run against the faces across each rim edge,
+        so the loop is closed and the orientation consistent. A loop smaller than a cell is closed by its rim
+        alone. Original points and faces are unchanged, bit for bit; new points follow, ``synthetic = 1``.
+        """
+        if not scan.is_mesh:
+            return _stitch_cloud_sites(self, scan, sites, patches)
+        return _stitch_sites(self, scan, sites, patches)
 
     @staticmethod
     def _ring_attributes(scan, field, holes, new_local, new_hole, values):
@@ -359,3 +387,365 @@ class Stitch(Stage):
             if (best is None or areas[k] < areas[best]) and poly.contains_point(centroid):
                 best = k
         return best
+
+
+def _segment_distance(p, a, b, *, chunk=2048):
+    """Distance (P,) from points (P, 2) to the nearest of the segments a[i] -> b[i] (M, 2)."""
+    out = np.empty(len(p))
+    d = b - a
+    dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-300)
+    for s in range(0, len(p), chunk):
+        q = p[s:s + chunk, None, :] - a[None]
+        t = np.clip(np.einsum("pij,ij->pi", q, d) / dd, 0.0, 1.0)
+        out[s:s + chunk] = np.sqrt(np.min(np.sum((q - t[..., None] * d) ** 2, axis=2), axis=1))
+    return out
+
+
+def close_loop(rim_xy, inner_xy):
+    """Triangles that close a polygon with points inside it: a constrained Delaunay triangulation that keeps the
+    rim's edges and adds no vertex.
+
+    Parameters
+    ----------
+    rim_xy : ndarray, shape (M, 2)
+        The loop, a simple polygon.
+    inner_xy : ndarray, shape (P, 2)
+        Points inside it.
+
+    Returns
+    -------
+    ndarray, shape (F, 3), int64, into ``rim_xy`` then ``inner_xy``; counter-clockwise in xy.
+
+    Raises
+    ------
+    ValueError
+        When the rim crosses itself or the triangulation needs extra vertices or leaves a rim edge out.
+    """
+    import triangle
+
+    m = len(rim_xy)
+    pslg = {"vertices": np.r_[rim_xy, inner_xy], "segments": np.c_[np.arange(m), (np.arange(m) + 1) % m]}
+    try:
+        res = triangle.triangulate(pslg, "pQY")
+    except Exception as err:  # Triangle rejects rims that cross themselves
+        raise ValueError(f"rim triangulation failed ({err})") from None
+    if "triangles" not in res or len(res["vertices"]) != len(pslg["vertices"]):
+        raise ValueError("rim triangulation needed extra vertices")
+    tri = res["triangles"].astype(np.int64)
+    rim_edges = {(int(i), (int(i) + 1) % m) for i in range(m)}
+    bnd = {tuple(e) for e in boundary_edges(tri).tolist()}
+    if bnd != rim_edges and bnd != {(b, a) for a, b in rim_edges}:
+        raise ValueError("rim triangulation does not follow the rim")
+    return tri
+
+
+def _vertex_normals(points, faces):
+    """Unit area-weighted vertex normals (N, 3) of a triangle mesh."""
+    t = points[faces]
+    fn = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    out = np.zeros_like(points)
+    for k in range(3):
+        np.add.at(out, faces[:, k], fn)
+    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-300)
+
+
+def _segments_cross_triangles(p0, p1, a, b, c, eps=1e-9):
+    """Per pair k: does the segment p0[k] -> p1[k] pass through the triangle (a[k], b[k], c[k])? (Moller-Trumbore,
+    strictly inside both, so touching at an edge or a vertex does not count.)"""
+    e1, e2 = b - a, c - a
+    d = p1 - p0
+    h = np.cross(d, e2)
+    det = np.einsum("ij,ij->i", e1, h)
+    ok = np.abs(det) > eps * np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1) * np.linalg.norm(d, axis=1)
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    s = p0 - a
+    u = inv * np.einsum("ij,ij->i", s, h)
+    q = np.cross(s, e1)
+    v = inv * np.einsum("ij,ij->i", d, q)
+    t = inv * np.einsum("ij,ij->i", e2, q)
+    return ok & (u > eps) & (v > eps) & (u + v < 1 - eps) & (t > eps) & (t < 1 - eps)
+
+
+class _FaceIndex:
+    """Faces (F, 3) of a mesh with a tree of their centroids, for :func:`patch_intersects`."""
+
+    def __init__(self, points, faces):
+        t = points[faces]
+        centre = t.mean(axis=1)
+        self.faces, self.tree = faces, cKDTree(centre)
+        self.reach = float(np.linalg.norm(t - centre[:, None], axis=2).max(initial=0.0))
+
+
+def patch_intersects(points, new_faces, old: _FaceIndex):
+    """True when a face of the patch crosses one of the old faces that shares no vertex with it.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+        The old faces' vertices, then the patch's new ones.
+    new_faces : ndarray, shape (F, 3), int64
+    old : _FaceIndex
+    """
+    if not len(new_faces) or not len(old.faces):
+        return False
+    tn = points[new_faces]
+    cn = tn.mean(axis=1)
+    reach = float(np.linalg.norm(tn - cn[:, None], axis=2).max()) + old.reach
+    pairs = cKDTree(cn).query_ball_tree(old.tree, reach)
+    i = np.repeat(np.arange(len(new_faces)), [len(p) for p in pairs])
+    j = np.fromiter((k for p in pairs for k in p), dtype=np.int64, count=len(i))
+    shared = (new_faces[i][:, :, None] == old.faces[j][:, None, :]).any(axis=(1, 2))
+    i, j = i[~shared], j[~shared]
+    if not len(i):
+        return False
+    tn, to = tn[i], points[old.faces[j]]
+    for x, y in ((tn, to), (to, tn)):  # an edge of either through the other
+        for k in range(3):
+            if _segments_cross_triangles(x[:, k], x[:, (k + 1) % 3], y[:, 0], y[:, 1], y[:, 2]).any():
+                return True
+    return False
+
+
+def _meets_other_parts(tree, new_points, neighbourhood, edge):
+    """True when a new point comes within half an edge of a vertex outside the hole's neighbourhood (a patch
+    through another part of the object, such as the far side of a thin part)."""
+    if not len(new_points):
+        return False
+    d, j = tree.query(new_points)
+    return bool(np.any((d < 0.5 * edge) & ~np.isin(j, neighbourhood)))
+
+
+def _clashes(tree, original, points, new_points, tri, site, edge):
+    """Why a patch (new points (K, 3), faces ``tri`` into the rim then the new points) may not join the mesh, or
+    None: it comes near another part of the object, or one of its faces cuts an original face."""
+    if _meets_other_parts(tree, new_points, site.indices, edge):
+        return "pass through another part of the surface"
+    ids = np.r_[site.rim, len(points) + np.arange(len(new_points))]
+    if patch_intersects(np.r_[points, new_points], ids[tri], original):
+        return "cut through the surface around it"
+    return None
+
+
+def _stitch_sites(stitch, scan: Scan, sites, patches) -> Stitched:
+    """See :meth:`Stitch.run_local`."""
+    by_id = {p.hole_id: p for p in patches}
+    n_in = scan.n_points
+    faces = [np.asarray(scan.faces, dtype=np.int64)]
+    new_pts, new_normals, new_values, per_hole = [], [], [], {}
+    values = [a.reshape(n_in, -1) for a in (scan.colors, scan.intensity) if a is not None]
+    offset = n_in
+    tree = None
+    original = None
+    if sites:
+        from .project.local_frames import weld
+
+        # welded, so that the faces across a UV seam count as sharing the rim's vertices
+        original = _FaceIndex(scan.points, weld(scan.points)[faces[0]])
+    for site in sites:
+        if site.skip_reason is not None and site.fair_faces is not None and stitch["fair"]:
+            from .fill.fair import fair_loop
+
+            rim_scan = scan.points[site.rim]
+            edge = float(np.median(np.linalg.norm(rim_scan - np.roll(rim_scan, 1, axis=0), axis=1)))
+            try:
+                inner, tri = fair_loop(scan.points, site.fair_faces, site.rim, edge=edge)
+            except (ValueError, RuntimeError) as err:
+                per_hole[site.id] = {"points_added": 0, "note": f"3D fairing failed ({err}); left open"}
+                continue
+            tree = tree or cKDTree(scan.points)
+            why = _clashes(tree, original, scan.points, inner, tri, site, edge)
+            if why:
+                per_hole[site.id] = {"points_added": 0, "note": f"its 3D fairing would {why}; left open"}
+                continue
+            ids = np.r_[site.rim_faces, offset + np.arange(len(inner))]
+            faces.append(ids[tri])
+            new_pts.append(inner)
+            new_normals.append(_vertex_normals(np.r_[rim_scan, inner], tri)[len(rim_scan):])
+            if values:
+                near = site.rim[cKDTree(rim_scan).query(inner)[1]] if len(inner) else np.zeros(0, dtype=np.int64)
+                new_values.append(np.hstack([v[near] for v in values]))
+            offset += len(inner)
+            per_hole[site.id] = {"points_added": int(len(inner)), "faces_added": int(len(tri)),
+                                 "rim_vertices": int(len(site.rim)), "fair": True,
+                                 "note": "closed by 3D fairing of a disc patch, without the fill's targets"}
+            continue
+        if site.skip_reason is not None or site.field is None:
+            continue
+        patch = by_id.get(site.id)
+        if site.hole is not None and (patch is None or patch.surface is None or patch.status == "failed"):
+            per_hole[site.id] = {"points_added": 0, "note": "not filled"}
+            continue
+        frame = site.field.frame
+        rim_scan = scan.points[site.rim]
+        rim_xy = frame.to_local(rim_scan)[:, :2]
+        edge = float(np.median(np.linalg.norm(rim_scan - np.roll(rim_scan, 1, axis=0), axis=1)))
+        xy = np.zeros((0, 2))
+        z = np.zeros(0)
+        g = np.zeros((0, 2))
+        note = None
+        if site.hole is not None:
+            from matplotlib.path import Path as PolyPath
+
+            # the whole inside of the rim, not only the empty cells: triangles from the rim to the first new
+            # points then span one edge, not up to a cell and a half, and follow the patch
+            xy = _jittered_sites(rim_xy.min(axis=0), rim_xy.max(axis=0), edge, seed=stitch["seed"] + site.id)
+            keep = PolyPath(rim_xy).contains_points(xy)
+            keep[keep] = _segment_distance(xy[keep], rim_xy, np.roll(rim_xy, -1, axis=0)) > 0.4 * edge
+            xy = xy[keep]
+            z = np.asarray(patch.surface(xy), dtype=float)
+            g = np.asarray(patch.surface.gradient(xy), dtype=float).reshape(len(xy), 2)
+            ok = np.isfinite(z) & np.isfinite(g).all(axis=1)
+            if not ok.all():
+                note = f"{int((~ok).sum())} of {len(z)} new points had non-finite heights; dropped"
+                xy, z, g = xy[ok], z[ok], g[ok]
+        else:
+            note = "smaller than a cell of its height field: closed by triangulating its rim"
+        try:
+            tri = close_loop(rim_xy, xy)
+        except ValueError as err:
+            per_hole[site.id] = {"points_added": 0, "note": f"{err}; left open"}
+            continue
+        m = len(site.rim)
+        # the mesh's faces run along the rim rim[i] -> rim[i+1]; the patch across it must run the other way
+        if np.any((tri == 0) & (np.roll(tri, -1, axis=1) == 1)):
+            tri = tri[:, [0, 2, 1]]
+        local = np.c_[xy, z]
+        patch_pts = frame.to_scan(local)
+        tree = tree or cKDTree(scan.points)
+        why = _clashes(tree, original, scan.points, patch_pts, tri, site, edge)
+        if why:
+            per_hole[site.id] = {"points_added": 0, "note": f"the patch would {why}; left open"}
+            continue
+        ids = np.r_[site.rim_faces, offset + np.arange(len(xy))]
+        faces.append(ids[tri])
+        new_pts.append(patch_pts)
+        n_local = np.c_[-g, np.ones(len(g))]
+        n_local /= np.linalg.norm(n_local, axis=1, keepdims=True)
+        n_scan = n_local @ frame.rotation
+        if scan.normals is not None and np.sum(scan.normals[site.rim] @ frame.normal) < 0:
+            n_scan = -n_scan  # the scan's own convention (normals toward the scanner or away)
+        new_normals.append(n_scan)
+        if values and len(xy):
+            sub_values = np.hstack([v[site.indices] for v in values])
+            new_values.append(Stitch._ring_attributes(site.scan, site.field, [site.hole], local,
+                                                      np.full(len(xy), site.hole.id), sub_values))
+        elif values:
+            new_values.append(np.zeros((0, sum(v.shape[1] for v in values))))
+        offset += len(xy)
+        per_hole[site.id] = {"points_added": int(len(xy)), "note": note, "faces_added": int(len(tri)),
+                             "rim_vertices": int(m)}
+    added = np.concatenate(new_pts) if new_pts else np.zeros((0, 3))
+    points = np.concatenate([scan.points, added])
+    normals = colors = intensity = None
+    if scan.normals is not None:
+        n_new = np.concatenate(new_normals) if new_normals else np.zeros((0, 3))
+        normals = np.concatenate([scan.normals, n_new])
+    if values:
+        v_new = np.concatenate(new_values) if new_values else np.zeros((0, sum(v.shape[1] for v in values)))
+        if scan.colors is not None:
+            colors = np.concatenate([scan.colors, np.clip(v_new[:, :3], 0.0, 1.0)])
+        if scan.intensity is not None:
+            intensity = np.concatenate([scan.intensity, v_new[:, -1]])
+    synthetic = np.r_[np.zeros(n_in, dtype=np.uint8), np.ones(len(added), dtype=np.uint8)]
+    out = Scan(points=points, colors=colors, normals=normals, intensity=intensity, faces=np.concatenate(faces),
+               source=scan.source, format=scan.format, synthetic=synthetic, las=scan.las)
+    return Stitched(scan=out, points_added=int(len(added)), per_hole=per_hole)
+
+
+def _stitch_cloud_sites(stitch, scan: Scan, sites, patches) -> Stitched:
+    """Object scans given as point clouds: each hole's new points at the ring's spacing in its own frame, and a
+    screened Poisson surface of all the points as the mesh (:func:`poisson_mesh`)."""
+    by_id = {p.hole_id: p for p in patches}
+    n_in = scan.n_points
+    values = [a.reshape(n_in, -1) for a in (scan.colors, scan.intensity) if a is not None]
+    new_pts, new_normals, new_values, per_hole = [], [], [], {}
+    for site in sites:
+        patch = by_id.get(site.id)
+        if site.hole is None or site.skip_reason is not None or patch is None or patch.surface is None \
+                or patch.status == "failed":
+            if site.hole is not None:
+                per_hole[site.id] = {"points_added": 0, "note": "not filled"}
+            continue
+        field, hole = site.field, site.hole
+        ring = field.frame.to_local(site.scan.points[hole.ring_indices])
+        density = len(ring) / max(float(hole.ring_mask.sum()) * field.cell_size**2, 1e-300)
+        xy = hole_samples(hole_region(field, hole), 1.0 / np.sqrt(density), seed=stitch["seed"] + site.id)
+        z = np.asarray(patch.surface(xy), dtype=float)
+        g = np.asarray(patch.surface.gradient(xy), dtype=float).reshape(len(xy), 2)
+        ok = np.isfinite(z) & np.isfinite(g).all(axis=1)
+        note = None if ok.all() else f"{int((~ok).sum())} of {len(z)} new points had non-finite heights; dropped"
+        xy, z, g = xy[ok], z[ok], g[ok]
+        local = np.c_[xy, z]
+        new_pts.append(field.frame.to_scan(local))
+        n_local = np.c_[-g, np.ones(len(g))]
+        n_local /= np.linalg.norm(n_local, axis=1, keepdims=True)
+        n_scan = n_local @ field.frame.rotation
+        if scan.normals is not None and np.sum(scan.normals[site.rim] @ field.frame.normal) < 0:
+            n_scan = -n_scan
+        new_normals.append(n_scan)
+        if values:
+            sub_values = np.hstack([v[site.indices] for v in values])
+            new_values.append(Stitch._ring_attributes(site.scan, field, [hole], local, np.full(len(xy), hole.id),
+                                                      sub_values) if len(xy) else np.zeros((0, sub_values.shape[1])))
+        per_hole[site.id] = {"points_added": int(len(xy)), "note": note}
+    added = np.concatenate(new_pts) if new_pts else np.zeros((0, 3))
+    points = np.concatenate([scan.points, added])
+    normals = colors = intensity = None
+    if scan.normals is not None:
+        normals = np.concatenate([scan.normals] + new_normals)
+    if values:
+        width = sum(v.shape[1] for v in values)
+        v_new = np.concatenate(new_values) if new_values else np.zeros((0, width))
+        if scan.colors is not None:
+            colors = np.concatenate([scan.colors, np.clip(v_new[:, :3], 0.0, 1.0)])
+        if scan.intensity is not None:
+            intensity = np.concatenate([scan.intensity, v_new[:, -1]])
+    synthetic = np.r_[np.zeros(n_in, dtype=np.uint8), np.ones(len(added), dtype=np.uint8)]
+    out = Scan(points=points, colors=colors, normals=normals, intensity=intensity, faces=None, source=scan.source,
+               format=scan.format, synthetic=synthetic, las=scan.las)
+    mesh, how = poisson_mesh(points, normals)
+    return Stitched(scan=out, points_added=int(len(added)), per_hole=per_hole, mesh=mesh, meshing=how)
+
+
+def poisson_mesh(points, normals=None, *, depth=7):
+    """Screened Poisson surface (pymeshlab) of a point cloud of a whole object, trimmed of the faces far from
+    every point (Poisson closes over thin data with a surface the points do not support).
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+    normals : ndarray, shape (N, 3), optional
+        Oriented normals; without them MeshLab estimates and orients them (``compute_normal_for_point_clouds``).
+
+    Returns
+    -------
+    (vertices (V, 3), faces (F, 3)), and a line saying how it was made.
+    """
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    if normals is not None:
+        ms.add_mesh(pymeshlab.Mesh(vertex_matrix=points, v_normals_matrix=normals))
+        how = f"screened Poisson (pymeshlab, depth {depth}) from the scan's normals"
+    else:
+        ms.add_mesh(pymeshlab.Mesh(vertex_matrix=points))
+        ms.compute_normal_for_point_clouds(k=12, smoothiter=2)
+        how = f"screened Poisson (pymeshlab, depth {depth}) from normals estimated by MeshLab (12 neighbours)"
+    # one thread: the same surface on every run (and OpenMP's spinning threads ran 6x slower on a loaded machine)
+    ms.generate_surface_reconstruction_screened_poisson(depth=depth, preclean=False, threads=1)
+    m = ms.current_mesh()
+    v, f = m.vertex_matrix().astype(np.float64), m.face_matrix().astype(np.int64)
+    # trim: faces whose centroid is farther from the points than 4 spacings
+    tree = cKDTree(points)
+    spacing = float(np.median(tree.query(points[:: max(1, len(points) // 20000)], k=2)[0][:, 1]))
+    d, _ = tree.query(v[f].mean(axis=1))
+    keep = d <= 4 * spacing
+    used = np.unique(f[keep])
+    lookup = np.full(len(v), -1, dtype=np.int64)
+    lookup[used] = np.arange(len(used))
+    v, f = v[used], lookup[f[keep]]
+    # normals estimated without a viewpoint may all point inward: then the surface comes out inside-out
+    t = v[f]
+    if np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum() < 0:
+        f = f[:, [0, 2, 1]]
+    return (v, f), f"{how}, trimmed to 4 spacings of the points"

@@ -222,26 +222,29 @@ def test_georeferenced_scan_fills_as_accurately_as_unshifted():
     check_repair(geo, r_geo)
 
 
-def test_closed_object_holes_are_skipped_as_not_2_5d():
+def test_a_closed_object_cloud_is_repaired_hole_by_hole():
     scan = hard_scan("sphere")
-    # a random cloud of a sphere: by its sampling it has no hole in the projection (the cut cap lies over the far
+    # a random cloud of a sphere with a cap cut out: frame = auto gives it a frame per hole (61 % of the cells of
+    # one plane hold two sheets), and the cap is found and filled in its own frame
+    res = pipeline.repair(scan)
+    assert res.report["frame"]["mode"] == "local" and statuses(res) == ["filled"]
+    out = res.scan
+    assert np.array_equal(out.points[:scan.n_points], scan.points) and np.isfinite(out.points).all()
+    assert out.synthetic[scan.n_points:].all() and not out.synthetic[:scan.n_points].any()
+    # new points on the sphere: rms of |p| - 1 measured 0.0062 (one frame, the cell rule: 0.191; crude fills of
+    # the cut cap 0.24)
+    r = np.linalg.norm(res.scan.points[scan.n_points:], axis=1)
+    assert np.sqrt(np.mean((r - 1) ** 2)) < 0.02
+    # one frame (frame = plane): by its sampling it has no hole in the projection (the cut cap lies over the far
     # sheet), and nothing is added; by the cell rule its chance gaps are holes, each skipped as not 2.5D
-    plain = pipeline.repair(scan)
+    plain = pipeline.repair(scan, settings={"project.frame": "plane"})
     assert plain.report["detection"]["gaps"] == "sampling" and plain.report["holes"] == []
     assert any("not 2.5D" in w for w in plain.report["warnings"]) and plain.report["points_added"] == 0
-    res = pipeline.repair(scan, settings={"detect.gaps": "cells"})
-    assert any("not 2.5D" in w for w in res.report["warnings"])
-    skipped = [h for h in res.report["holes"] if h["status"] == "skipped"]
-    assert len(skipped) > 0.5 * len(res.report["holes"])
+    cells = pipeline.repair(scan, settings={"project.frame": "plane", "detect.gaps": "cells"})
+    skipped = [h for h in cells.report["holes"] if h["status"] == "skipped"]
+    assert len(skipped) > 0.5 * len(cells.report["holes"])
     assert all(h["reason"].startswith("not 2.5D: ") for h in skipped)
-    check_repair(scan, res)
-    assert res.report["points_added"] < 0.05 * scan.n_points
-    # the holes still filled lie where the surface is locally one sheet (near the silhouette, steep): bounded,
-    # not exact (measured max distance from the centre 1.37 for a radius of 1; the crude fills stay inside, 0.91)
-    r = np.linalg.norm(res.scan.points[scan.n_points:], axis=1)
-    assert r.max() < 1.5
-    # and nearer the sphere than crude fills: rms of |p| - 1 measured 0.191; quadric 0.241, plane 0.245, flat 0.247
-    assert np.sqrt(np.mean((r - 1) ** 2)) < 0.22
+    check_repair(scan, cells)
 
 
 def test_hole_near_the_footprint_border_is_filled():

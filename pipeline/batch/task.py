@@ -42,11 +42,13 @@ def repair_task(job: Job, stage_tables: list, chash: str, resume: bool) -> dict:
         keep = {k: prior.get(k) for k in ("outputs", "output_sizes", "holes", "filled", "fallback", "hole_failed")}
         return done(status="skipped", **keep, repaired_seconds=prior.get("repaired_seconds", prior.get("seconds")))
     try:
+        from pipeline.fill_pool import serial_in_this_context
         from pipeline.runner import repair
 
         Path(job.outdir).mkdir(parents=True, exist_ok=True)
         _remove_stale_temps(job)
-        result = repair(job.src, resolve_pipeline(stage_tables), outdir=job.outdir, stem=job.stem)
+        with serial_in_this_context():  # the batch runs a scan per core: fill.workers = "auto" is 1 here
+            result = repair(job.src, resolve_pipeline(stage_tables), outdir=job.outdir, stem=job.stem)
     except ScanReadError as err:
         return done(error=err.cause)
     except (ScanWriteError, StageError) as err:

@@ -183,6 +183,10 @@ class Detect(Stage):
                none_or(lambda v, *, name: integer(v, name=name, min=1))),
         Option("ring_width", 3, "cells of known data around each hole handed to the fill",
                lambda v, *, name: integer(v, name=name, min=1, max=100)),
+        Option("borders", "auto", "object scans (local frames): auto (a mesh boundary loop that encloses most of "
+               "its part's area in its own plane, or a cloud's group of boundary points facing outward, is the "
+               "scan's open border, not a hole) or fill (every loop or group is a hole: caps open borders too)",
+               lambda v, *, name: choice(v, ("auto", "fill"), name=name)),
     )
 
     def validate(self):

@@ -8,7 +8,7 @@ import numpy as np
 
 from stages.types import HeightField
 
-__all__ = ["render_preview", "render_hole_map"]
+__all__ = ["render_preview", "render_hole_map", "render_object_preview"]
 
 
 def _pyvista():
@@ -82,3 +82,61 @@ def render_preview(path, scan_in, field: HeightField, holes, patches, repaired):
     outline = _outline(_pyvista(), field, [(h.window[0], h.window[1], h.mask) for h in holes]) if holes else None
     name = scan_in.source.name if scan_in.source is not None else ""
     _plot(path, [("before", np.array(field.height)), ("after", after)], field, outline, name)
+
+
+def render_object_preview(path, scan_in, repaired, sites, *, views=3, mesh=None):
+    """PNG for an object scan: the repaired mesh shaded in 3D, its patches in orange, seen along the frames of the
+    (up to ``views``) largest repaired holes, each hole's rim in red. For a point cloud (``mesh``: the surface
+    reconstructed from its points) the new points are drawn in orange on that surface."""
+    pv = _pyvista()
+    shown = sorted([s for s in sites if s.skip_reason is None or s.fair_faces is not None],
+                   key=lambda s: -len(s.rim))[:views] or [None]
+    plotter = pv.Plotter(off_screen=True, shape=(1, len(shown)), window_size=(600 * len(shown), 600), border=False)
+
+    def surface(v, f):
+        return pv.PolyData(v, np.c_[np.full(len(f), 3), f].ravel())
+
+    if mesh is None:
+        n_faces = len(scan_in.faces)
+        faces = np.asarray(repaired.faces, dtype=np.int64)
+        old = surface(repaired.points, faces[:n_faces])
+        new = surface(repaired.points, faces[n_faces:]) if len(faces) > n_faces else None
+    else:
+        old = surface(*mesh) if len(mesh[1]) else None
+        added = repaired.points[scan_in.n_points:]
+        new = pv.PolyData(added) if len(added) else None
+    diag = float(np.linalg.norm(np.ptp(repaired.points, axis=0)))
+    name = scan_in.source.name if scan_in.source is not None else ""
+    for k, site in enumerate(shown):
+        plotter.subplot(0, k)
+        if old is not None:
+            plotter.add_mesh(old, color="lightgrey", smooth_shading=True)
+        if new is not None:
+            if mesh is None:
+                plotter.add_mesh(new, color="orange", smooth_shading=True)
+            else:
+                plotter.add_mesh(new, color="orange", point_size=4, render_points_as_spheres=True)
+        if site is None:
+            plotter.add_text(f"{name}: no hole repaired", font_size=10)
+            continue
+        rim = repaired.points[site.rim]
+        if mesh is None:
+            plotter.add_mesh(pv.lines_from_points(np.r_[rim, rim[:1]]), color="red", line_width=3)
+        else:
+            plotter.add_mesh(pv.PolyData(rim), color="red", point_size=5, render_points_as_spheres=True)
+        centre = rim.mean(axis=0)
+        if site.field is not None:
+            normal, up = site.field.frame.normal, site.field.frame.rotation[1]
+        else:  # closed by fairing: look along the rim's own plane normal, from outside
+            q = rim - centre
+            normal = np.linalg.svd(q.T @ q)[2][2]
+            if normal @ (centre - repaired.points.mean(axis=0)) < 0:
+                normal = -normal
+            up = np.cross(normal, np.eye(3)[int(np.argmin(np.abs(normal)))])
+        plotter.camera.focal_point = centre
+        plotter.camera.position = centre + normal * 0.9 * diag
+        plotter.camera.up = up
+        plotter.reset_camera_clipping_range()
+        plotter.add_text(f"{name + ' — ' if k == 0 and name else ''}hole {site.id}", font_size=10)
+    plotter.screenshot(str(path))
+    plotter.close()

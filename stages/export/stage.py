@@ -44,15 +44,19 @@ class Export(Stage):
             paths.append(outdir / f"{stem}.preview.png")
         return paths
 
-    def run(self, scan_in, stitched, field, holes, patches, report, outdir, stem) -> list[Path]:
+    def run(self, scan_in, stitched, field, holes, patches, report, outdir, stem, *, sites=None) -> list[Path]:
+        """Write the outputs; ``sites`` (object scans, one frame per hole) switch the preview to a 3D render."""
         outdir = Path(outdir)
         outdir.mkdir(parents=True, exist_ok=True)
         out = stitched.scan
         protect = [scan_in.source] if scan_in.source is not None else []
         written = []
         for fmt in self["formats"]:
-            written.append(write_mesh(outdir / f"{stem}.mesh.{fmt}", out.points, out.faces, colors=out.colors,
-                                      protect=protect))
+            if stitched.mesh is not None:  # a surface reconstructed from the points: its own vertices
+                written.append(write_mesh(outdir / f"{stem}.mesh.{fmt}", *stitched.mesh, protect=protect))
+            else:
+                written.append(write_mesh(outdir / f"{stem}.mesh.{fmt}", out.points, out.faces, colors=out.colors,
+                                          protect=protect))
         written.append(write_points_ply(outdir / f"{stem}.points.ply", out.points, colors=out.colors,
                                         normals=out.normals, intensity=out.intensity, synthetic=out.synthetic,
                                         protect=protect))
@@ -60,11 +64,15 @@ class Export(Stage):
             written.append(write_las(outdir / f"{stem}.points.{scan_in.format}", scan_in, out.points,
                                      out.synthetic, colors=out.colors, intensity=out.intensity, protect=protect))
         if self["preview"]:
-            from .preview import render_preview
+            from .preview import render_object_preview, render_preview
 
-            written.append(atomic_write(outdir / f"{stem}.preview.png",
-                                        lambda tmp: render_preview(tmp, scan_in, field, holes, patches, out),
-                                        protect=protect))
+            if sites is None:
+                def draw(tmp):
+                    render_preview(tmp, scan_in, field, holes, patches, out)
+            else:
+                def draw(tmp):
+                    render_object_preview(tmp, scan_in, out, sites, mesh=stitched.mesh)
+            written.append(atomic_write(outdir / f"{stem}.preview.png", draw, protect=protect))
         report = dict(report, outputs=[p.name for p in written] + [f"{stem}.report.json"])
         text = json.dumps(report, indent=2, default=_json_default) + "\n"
         written.append(atomic_write(outdir / f"{stem}.report.json",

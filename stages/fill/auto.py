@@ -10,7 +10,10 @@ Every candidate fills every problem through its own ``fill`` (the same code that
 the height field without the held-out data; its error on a problem is the RMSE of its residuals at the held-out
 raw points, averaged per cell (that shrinks the sampling noise).  The candidate with the lowest quadratic mean of
 these errors over the problems fills the real hole; if it raises there, the next best does (status
-``fallback``, the failure in ``reason``).  Holes of at most
+``fallback``, the failure in ``reason``).  Candidates run cheapest first, and one stops as soon as its squared
+errors so far add up to more than a finished candidate's whole sum: it can no longer win, so the choice is that of
+running every candidate on every problem, at a fraction of the cost (issue 15; ``benchmarks/README.md``, "fill.auto's
+cost").  Holes of at most
 ``tiny_cells`` cells take ``fill.biharmonic`` without any cross-validation (every method agrees on them; the
 choice costs more than it gains).
 
@@ -21,8 +24,10 @@ held-out error (the residual of a convex blend is the blend of the residuals, so
 them); a blend of C¹ patches that each match the ring is C¹ and matches it too.
 
 The report carries the choice: ``params = {"method"`` (a stage name or ``"blend"``), ``"candidate"`` (the best, or
-the heaviest in a blend), ``"weights", "method_params", "cv_rmse"`` (per candidate), ``"cv_rmse_blend", "problems",
-"reason"}`` and ``extra["auto_cv"]`` with the per-problem errors.
+the heaviest in a blend), ``"weights", "method_params", "cv_rmse"`` (per candidate; None for one that failed or
+stopped), ``"cv_stopped"`` (per stopped candidate: problems run, of how many, and the score it had at least reached),
+``"cv_rmse_blend", "problems", "reason"}`` and ``extra["auto_cv"]`` with the per-problem errors (None where not
+run).
 """
 
 from __future__ import annotations
@@ -37,7 +42,7 @@ from stages.types import Hole
 from stages.validate import OptionError, boolean, integer
 
 from .biharmonic import FillBiharmonic
-from .contract import FillStage, _reason
+from .contract import FillStage, _reason, method_params
 
 __all__ = ["FillAuto", "CANDIDATES", "BlendSurface", "pseudo_hole"]
 
@@ -161,10 +166,7 @@ def _placements(field, tight, ring_width, hole, folds):
     if fh >= ny or fw >= nx:
         return []
     # number of empty cells under the footprint at each placement (valid part of the correlation)
-    from scipy.signal import fftconvolve  # here: scipy.signal imports scipy.stats (0.3 s) into every repair
-
-    empty = (~occupied).astype(float)
-    bad = fftconvolve(empty, foot[::-1, ::-1].astype(float), mode="valid")
+    bad = _valid_correlation((~occupied).astype(float), foot.astype(float))
     ok = np.argwhere(bad < 0.5)  # (k, 2): footprint corner
     if len(ok) == 0:
         return []
@@ -181,6 +183,17 @@ def _placements(field, tight, ring_width, hole, folds):
             if len(chosen) == folds:
                 break
     return [(int(p[0]) + m, int(p[1]) + m) for p in chosen]
+
+
+def _valid_correlation(image, kernel):
+    """``scipy.signal.fftconvolve(image, kernel[::-1, ::-1], mode="valid")`` through scipy.fft (importing
+    scipy.signal costs 0.3-0.8 s: it imports scipy.stats)."""
+    import scipy.fft as sfft
+
+    (ah, aw), (kh, kw) = image.shape, kernel.shape
+    shape = [sfft.next_fast_len(ah + kh - 1, real=True), sfft.next_fast_len(aw + kw - 1, real=True)]
+    full = sfft.irfft2(sfft.rfft2(image, shape) * sfft.rfft2(kernel[::-1, ::-1], shape), shape)
+    return full[kh - 1:ah, kw - 1:aw]
 
 
 def _faithful_copy(scan, field, hole, tight, iy0, ix0, rw, tree):
@@ -301,6 +314,11 @@ def _band(scan, field, hole, rw):
     return _held_out(field, hole, idx, loc, held, rw, (hr + rows.start) * nx + (hc + cols.start))
 
 
+#: the order candidates are cross-validated in: cheapest first (seconds a problem on the fidelity holes: biharmonic
+#: 0.01, rbf 0.1-0.4, rbf_volume_auto 0.05-0.3, powell_sabin 0.05-2.5), so the cheap ones set the bound early
+_CV_COST = {"biharmonic": 0, "rbf": 1, "rbf_volume_auto": 2, "powell_sabin": 3}
+
+
 def _scores(errors):
     """Per candidate: the quadratic mean of its errors over the problems (the hardest problem, most like a large
     hole, weighs most; a candidate that fails on one problem is not chosen); inf if it failed anywhere."""
@@ -347,30 +365,11 @@ class FillAuto(FillStage):
             reason = "tiny hole" if hole.cells <= self["tiny_cells"] else "one candidate"
             return self._wrap(field, hole, patch, key, {}, [], reason, {})
         problems = _problems(scan, field, hole, self["folds"])
-        errors = {key: [] for key in stages}
-        resid = {key: [] for key in stages}  # per problem: residuals per held-out cell
-        for ph, idx, masked, _ in problems:
-            if len(idx) == 0 or len(ph.ring_indices) < 3:
-                for key in stages:
-                    errors[key].append(None)
-                    resid[key].append(None)
-                continue
-            pts = field.frame.to_local(scan.points[idx])
-            # residuals averaged per held-out cell: the sampling noise shrinks, the fill's error does not
-            _, cell, n_cell = np.unique(field.point_cell[idx], return_inverse=True, return_counts=True)
-            for key, stage in stages.items():
-                try:
-                    p = stage.fill(scan, masked, ph)
-                    e = np.bincount(cell, weights=p.surface(pts[:, :2]) - pts[:, 2]) / n_cell
-                    r = float(np.sqrt(np.mean(e * e)))
-                    ok = np.isfinite(r)
-                except Exception:  # a candidate that fails on a problem loses it
-                    ok, r, e = False, float("inf"), None
-                errors[key].append(r if ok else float("inf"))
-                resid[key].append(e if ok else None)
-        scores = _scores(errors)
+        errors, resid, scores, stopped = self._cross_validate(scan, field, stages, problems)
         weights = _blend_weights(resid, scores) if self["blend"] else {}
-        order = sorted(stages, key=lambda k: (scores[k], list(stages).index(k)))
+        # best first; a stopped candidate after every finished one, by the score it had at least reached
+        order = sorted(stages, key=lambda k: (scores[k], stopped.get(k, {}).get("rmse_at_least", 0.0),
+                                              list(stages).index(k)))
         failures = []  # what failed on the real hole before the fill that stands: the report says so
         if len(weights) > 2:  # two candidates or more, plus "_cv"
             parts = {k: v for k, v in weights.items() if k != "_cv"}
@@ -379,7 +378,7 @@ class FillAuto(FillStage):
                 surface = BlendSurface([patches[k].surface for k in parts], list(parts.values()))
                 patch = self.make_patch(field, hole, surface)
                 return self._wrap(field, hole, patch, max(parts, key=parts.get), scores, problems,
-                                  "cross-validation", errors, weights=weights)
+                                  "cross-validation", errors, weights=weights, stopped=stopped)
             except Exception as err:  # a blended candidate failed on the real hole: the best single one
                 failures.append(f"blend of {', '.join(parts)} failed: {_reason(err)}")
         last = None
@@ -390,7 +389,8 @@ class FillAuto(FillStage):
                 failures.append(f"{CANDIDATES[key][0]} (candidate {key}) failed: {_reason(err)}")
                 last = err
                 continue
-            out = self._wrap(field, hole, patch, key, scores, problems, "cross-validation", errors)
+            out = self._wrap(field, hole, patch, key, scores, problems, "cross-validation", errors,
+                             stopped=stopped)
             if failures:
                 note = f"; {out.reason}" if out.reason else ""
                 out = replace(out, status="fallback",
@@ -398,13 +398,80 @@ class FillAuto(FillStage):
             return out
         raise last
 
-    def _wrap(self, field, hole, patch, key, scores, problems, reason, errors, weights=None):
+    def _cross_validate(self, scan, field, stages, problems, *, stop=True):
+        """Each candidate's error on each usable problem, the cheapest candidates first (the first on the problems
+        with the fewest held-out cells first, the others where the best so far errs most).  A candidate stops as soon as its sum of squared errors so far
+        exceeds the whole sum of one that has finished: its quadratic mean can no longer be the lowest, so the
+        choice is the one running every candidate on every problem would make (``stop=False`` runs them all, and
+        so does ``blend``, which needs every residual).
+
+        Returns (errors, resid, scores, stopped): per candidate its error and residuals per problem (None where
+        unusable or not run), its score (:func:`_scores`; inf if it failed on a problem or stopped) and, for the
+        stopped ones, ``{"problems": run, "of": usable, "rmse_at_least": lower bound of the score}``.
+        """
+        n = len(problems)
+        errors = {key: [None] * n for key in stages}
+        resid = {key: [None] * n for key in stages}  # per problem: residuals per held-out cell
+        usable = [j for j, (ph, idx, _, _) in enumerate(problems) if len(idx) and len(ph.ring_indices) >= 3]
+        usable.sort(key=lambda j: problems[j][0].cells)  # cheap fills first, and the first chances to stop
+        held = {}
+
+        def measure(stage, j):
+            ph, idx, masked, _ = problems[j]
+            if j not in held:
+                # residuals averaged per held-out cell: the sampling noise shrinks, the fill's error does not
+                _, cell, n_cell = np.unique(field.point_cell[idx], return_inverse=True, return_counts=True)
+                held[j] = (field.frame.to_local(scan.points[idx]), cell, n_cell)
+            pts, cell, n_cell = held[j]
+            try:
+                p = stage.fill(scan, masked, ph)
+                e = np.bincount(cell, weights=p.surface(pts[:, :2]) - pts[:, 2]) / n_cell
+                r = float(np.sqrt(np.mean(e * e)))
+            except Exception:  # a candidate that fails on a problem loses it
+                return float("inf"), None
+            return (r, e) if np.isfinite(r) else (float("inf"), None)
+
+        stopped = {}
+        self._run_candidates(stages, usable, problems, measure, errors, resid, stopped, stop)
+        scores = _scores(errors)
+        for key in stopped:
+            scores[key] = float("inf")
+        return errors, resid, scores, stopped
+
+    def _run_candidates(self, stages, usable, problems, measure, errors, resid, stopped, stop):
+        """The loop of :meth:`_cross_validate`: fills ``errors``, ``resid`` and ``stopped`` in place."""
+        bound, best = float("inf"), None  # the lowest whole sum of squared errors of a finished candidate
+        for key in sorted(stages, key=lambda k: _CV_COST.get(k, len(_CV_COST))):
+            stage, total = stages[key], 0.0
+            # where the best so far errs most for the cost first (cells squared: a Powell-Sabin fill's cost grows
+            # faster than its cells), as there a rival is likeliest to fall behind early: on the 38 holes of the
+            # sample scans and the fidelity suite, 62 s of candidate fills against 67 s smallest problem first
+            # and 86 s without stopping (the seconds measured per fill in a full cross-validation)
+            order = usable if best is None else sorted(
+                usable, key=lambda j: -errors[best][j] ** 2 / max(problems[j][0].cells, 1) ** 2)
+            for ran, j in enumerate(order, start=1):
+                r, e = measure(stage, j)
+                errors[key][j], resid[key][j] = r, e
+                total += r * r
+                if not np.isfinite(r):
+                    break
+                if stop and not self["blend"] and ran < len(usable) and total > bound * (1 + 1e-9):
+                    stopped[key] = {"problems": ran, "of": len(usable),
+                                    "rmse_at_least": float(np.sqrt(total / len(usable)))}
+                    break
+            else:
+                if total < bound:
+                    bound, best = total, key
+
+    def _wrap(self, field, hole, patch, key, scores, problems, reason, errors, weights=None, stopped=None):
         blend = weights is not None and len(weights) > 1
         params = {"method": "blend" if blend else CANDIDATES[key][0], "candidate": key,
                   "weights": {k: round(float(w), 4) for k, w in (weights or {key: 1.0}).items() if k != "_cv"},
-                  "method_params": {} if blend else dict(patch.params),
+                  "method_params": {} if blend else method_params(patch.params),
                   "cv_rmse": {k: (None if not np.isfinite(v) else v) for k, v in scores.items()},
                   "problems": [p[-1] for p in problems], "reason": reason}
+        if stopped:  # candidates whose cross-validation stopped once they could not win (cv_rmse None)
+            params["cv_stopped"] = stopped
         if blend:
             params["cv_rmse_blend"] = weights.get("_cv", None)
         return self.make_patch(field, hole, patch.surface, mask=patch.mask, params=params, target=patch.target,

@@ -12,13 +12,25 @@ import time
 
 import numpy as np
 
-from stages.base import Stage
+from stages.base import Option, Stage
 from stages.types import HeightField, Hole, Patch, Scan
+from stages.validate import auto_or, integer
 
 from .regions import CellRegion
 
 __all__ = ["FillStage", "ClippedSurface", "hole_region", "ring_points", "rim_plane", "sane_height_range",
-           "patch_measures"]
+           "patch_measures", "method_params", "WORKERS"]
+
+#: every fill stage's option: how many holes of a scan are filled at once (``pipeline/fill_pool.py``)
+WORKERS = Option("workers", "auto", "processes filling a scan's holes at once: auto (one per core; 1 inside a "
+                 "scanmend batch worker, which already runs a scan per core) or a number (1: one hole after "
+                 "another); the result is the same", auto_or(lambda v, *, name: integer(v, name=name, min=1)))
+
+
+def method_params(params: dict) -> dict:
+    """A patch's parameters without ``workers`` (how many holes were filled at once is no parameter of the fill;
+    the report's config has it)."""
+    return {k: v for k, v in params.items() if k != WORKERS.name}
 
 
 def hole_region(field: HeightField, hole: Hole, mask=None) -> CellRegion:
@@ -67,14 +79,36 @@ def patch_measures(surface, region: CellRegion, plane):
 
 
 class FillStage(Stage):
-    """Base of every ``fill.*`` stage. Subclasses implement :meth:`fill`."""
+    """Base of every ``fill.*`` stage. Subclasses implement :meth:`fill`; each gets the ``workers`` option
+    (:data:`WORKERS`) after its own."""
 
     kind = "fill"
+    options = (WORKERS,)
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if all(o.name != WORKERS.name for o in cls.options):
+            cls.options = tuple(cls.options) + (WORKERS,)
 
     def fill(self, scan: Scan, field: HeightField, hole: Hole) -> Patch:  # pragma: no cover - abstract
         raise NotImplementedError
 
     def run(self, scan: Scan, field: HeightField, hole: Hole) -> Patch:
+        """:meth:`fill`, checked, timed, with the fallback, on one BLAS thread: a hole's systems are small and
+        OpenBLAS's threads spin (every candidate on the sample scans' 12 cross-validated holes, shared 2-core
+        machine at load 4-5: 56 s against 98 s on two threads), holes filled at once keep to a core each
+        (``pipeline/fill_pool.py``), and a fill gives the same bits wherever it runs (Dask starts the workers of
+        ``scanmend batch`` with ``OPENBLAS_NUM_THREADS=1``)."""
+        from .rbf_tension.kernel import _blas_set_local_threads
+
+        prev = _blas_set_local_threads(1)
+        try:
+            return self._run(scan, field, hole)
+        finally:
+            if prev is not None:
+                _blas_set_local_threads(prev)
+
+    def _run(self, scan: Scan, field: HeightField, hole: Hole) -> Patch:
         from .biharmonic import FillBiharmonic  # the fallback, itself a FillStage
 
         t0 = time.perf_counter()
@@ -90,7 +124,7 @@ class FillStage(Stage):
                 patch = _clipped(patch, *err.sane_range)
         except Exception as err:  # any failure of this hole's method: fall back, never sink the scan
             if isinstance(self, FillBiharmonic):
-                return Patch(hole_id=hole.id, method=self.name, params=dict(self.values), surface=None,
+                return Patch(hole_id=hole.id, method=self.name, params=method_params(self.values), surface=None,
                              mask=np.zeros_like(hole.mask), heights=np.zeros(0), status="failed",
                              reason=_reason(err), seconds=time.perf_counter() - t0)
             fallback = FillBiharmonic().run(scan, field, hole)
@@ -102,8 +136,8 @@ class FillStage(Stage):
                                 + (f"; {fallback.reason}" if fallback.reason else ""),
                          seconds=time.perf_counter() - t0,
                          extra={"failed_method": self.name})
-        return Patch(hole_id=patch.hole_id, method=patch.method, params=patch.params, surface=patch.surface,
-                     mask=patch.mask, heights=patch.heights, target=patch.target,
+        return Patch(hole_id=patch.hole_id, method=patch.method, params=method_params(patch.params),
+                     surface=patch.surface, mask=patch.mask, heights=patch.heights, target=patch.target,
                      achieved={**patch_measures(patch.surface, hole_region(field, hole), rim_plane(ring)),
                                **patch.achieved},
                      status=patch.status, reason=patch.reason, seconds=time.perf_counter() - t0, extra=patch.extra)

@@ -17,6 +17,8 @@ Which library writes what, measured at 1 M vertices / 2 M triangles on the 2-cor
 
 from __future__ import annotations
 
+import io
+import re
 import warnings
 from pathlib import Path
 from typing import Iterable
@@ -54,6 +56,31 @@ def _read_mesh_o3d(path, merge_duplicates):
     return out
 
 
+_RELATIVE_FACE = re.compile(rb"^f[ \t]+[^\n]*?(?:^|[ \t])-\d", re.M)
+
+
+def _absolute_indices(data: bytes) -> bytes:
+    """OBJ text with relative (negative) face indices made absolute: trimesh's loader keeps the file's vertex
+    order only for absolute ones (pymeshlab's bunny10k_textured.obj, from 3ds Max, uses relative ones)."""
+    out = []
+    counts = {b"v": 0, b"vt": 0, b"vn": 0}
+    for line in data.splitlines():
+        head = line.split(None, 1)[0] if line.strip() else b""
+        if head in counts:
+            counts[head] += 1
+        elif head == b"f":
+            refs = []
+            for ref in line.split()[1:]:
+                parts = ref.split(b"/")
+                for k, kind in enumerate((b"v", b"vt", b"vn")[:len(parts)]):
+                    if parts[k].startswith(b"-"):
+                        parts[k] = str(counts[kind] + 1 + int(parts[k])).encode()
+                refs.append(b"/".join(parts))
+            line = b"f " + b" ".join(refs)
+        out.append(line)
+    return b"\n".join(out) + b"\n"
+
+
 def _read_obj(path):
     """OBJ through trimesh's loader (``load_obj``: the arrays, without building a Trimesh): float64 coordinates,
     the file's vertex order, vertex colours and normals when the file has them, polygons fanned into triangles."""
@@ -62,7 +89,10 @@ def _read_obj(path):
     try:
         with open(path, "rb") as fh, warnings.catch_warnings():
             warnings.simplefilter("ignore")  # trimesh's texture code warns on files without texture coordinates
-            loaded = trimesh.exchange.obj.load_obj(fh, maintain_order=True, skip_materials=True)
+            data = fh.read()
+            if _RELATIVE_FACE.search(data):
+                data = _absolute_indices(data)
+            loaded = trimesh.exchange.obj.load_obj(io.BytesIO(data), maintain_order=True, skip_materials=True)
         # a file of vertices only comes back as the arrays themselves, one with faces as {"geometry": {name: arrays}}
         parts = [loaded] if "vertices" in loaded else list((loaded.get("geometry") or {}).values())
         parts = [p for p in parts if isinstance(p, dict) and len(p.get("vertices", ()))]

@@ -15,15 +15,17 @@ Only the points inside this hole's H* are used (others belong to other holes or 
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 
 from stages.base import Option
 from stages.fill.contract import FillStage, hole_region, ring_points
 from stages.validate import OptionError, auto_or, choice, integer, list_of, none_or, number
 
-from .fit import fill_hole_ps
+from .fit import PSSurface, fill_hole_ps
 
-__all__ = ["FillPowellSabin", "points_in_triangles"]
+__all__ = ["FillPowellSabin", "points_in_triangles", "PatchSurface"]
 
 
 def _area_check(value, *, name):
@@ -65,6 +67,19 @@ def points_in_triangles(pts, tri, *, tol=1e-12):
         l3 = 1.0 - l1 - l2
         inside[s:s + 4096] = np.any((l1 >= -tol) & (l2 >= -tol) & (l3 >= -tol), axis=1)
     return inside
+
+
+class PatchSurface(PSSurface):
+    """The stage's surface: a :class:`.fit.PSSurface` (the whole fit in ``result``) that pickles as one whose
+    ``result`` is the fit's spline alone (:class:`.spline.PSSpline`, which the fit evaluates through: the same
+    numbers), without the solver state (a sparse LU factorisation does not pickle) or the space's cache of element
+    matrices (rebuilt on demand), so a patch filled in a worker process travels back (``pipeline/fill_pool.py``)."""
+
+    def __reduce__(self):
+        spline = copy.copy(self.result.spline)
+        spline.space = copy.copy(spline.space)
+        spline.space.__dict__.pop("_element_cache", None)
+        return PSSurface, (spline, self.origin, self.scale, self.z0)
 
 
 class FillPowellSabin(FillStage):
@@ -112,6 +127,7 @@ class FillPowellSabin(FillStage):
                                      lambda0=self["lambda0"], area=self["area"], elevation=self["elevation"],
                                      curvature=curv, solver=self["solver"], mu=self["mu"],
                                      max_iter=self["max_iter"], curvature_outside="ignore")
+        surface = PatchSurface(surface.result, surface.origin, surface.scale, surface.z0)
         h, w = hole.mask.shape
         origin = hole.window_origin(field)
         iy, ix = np.mgrid[0:h, 0:w]

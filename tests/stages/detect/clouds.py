@@ -215,3 +215,153 @@ def match(result, shapes):  # noqa: C901
             ratio.append(np.nan)
     false = [k for k in range(1, result.n_holes + 1) if k not in used]
     return found, np.array(ratio), false
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# 3-D object clouds (for stages/detect/boundary.py): every generator returns ``(points, balls)``, points (N, 3) at
+# local spacing ~1 (one point per unit area) and the balls cut out, each ``(centre (3,), radius)`` with the centre
+# on the surface. ``noise`` is the standard deviation of a displacement along the surface normal.
+
+
+def cut_balls(points, balls, *, normals=None):
+    """Remove the points within any ball ``(centre, radius)``; with ``normals`` also return the kept normals."""
+    from scipy.spatial import cKDTree
+    keep = np.ones(len(points), dtype=bool)
+    tree = cKDTree(points)
+    for c, r in balls:
+        keep[np.asarray(tree.query_ball_point(np.asarray(c, dtype=float), float(r)), dtype=np.int64)] = False
+    if normals is None:
+        return points[keep]
+    return points[keep], normals[keep]
+
+
+def _unit(v):
+    v = np.asarray(v, dtype=float)
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def sphere_cloud(n, holes, *, seed, sampling="poisson", noise=0.1, jitter=0.3):
+    """``n`` points on a sphere of area ``n`` (radius sqrt(n / 4 pi)); ``holes`` = list of (direction (3,), ball
+    radius). ``sampling``: 'poisson' (uniform random) or 'jittered' (a Fibonacci lattice -- a near-hexagonal grid
+    on the sphere -- each point moved tangentially by up to +-``jitter`` spacing in each direction)."""
+    rng = np.random.default_rng(seed)
+    R = float(np.sqrt(n / (4 * np.pi)))
+    if sampling == "poisson":
+        u = _unit(rng.normal(size=(n, 3)))
+    elif sampling == "jittered":
+        i = np.arange(n) + 0.5
+        z = 1 - 2 * i / n
+        phi = np.pi * (1 + 5 ** 0.5) * i
+        rxy = np.sqrt(1 - z * z)
+        u = np.c_[rxy * np.cos(phi), rxy * np.sin(phi), z]
+        a = np.where((np.abs(u[:, 0]) < 0.9)[:, None], [1.0, 0, 0], [0, 1.0, 0])
+        e1 = _unit(np.cross(u, a))
+        e2 = np.cross(u, e1)
+        sh = rng.uniform(-jitter, jitter, (n, 2))
+        u = _unit(u + (sh[:, :1] * e1 + sh[:, 1:] * e2) / R)
+    else:
+        raise ValueError(f"unknown sampling {sampling!r}")
+    pts = u * (R + noise * rng.normal(size=(n, 1)))
+    balls = [(_unit(d) * R, float(r)) for d, r in holes]
+    return cut_balls(pts, balls), balls
+
+
+def torus_cloud(n, holes, *, seed, ratio=3.0, noise=0.1):
+    """``n`` uniform random points on a torus of area ``n`` (tube radius = major radius / ``ratio``), axis z;
+    ``holes`` = list of (u, v, ball radius) at angles u (around the axis) and v (around the tube, 0 = outer
+    equator)."""
+    rng = np.random.default_rng(seed)
+    Rm = float(np.sqrt(ratio * n / (4 * np.pi ** 2)))
+    r = Rm / ratio
+    u = rng.uniform(0, 2 * np.pi, 3 * n)
+    v = rng.uniform(0, 2 * np.pi, 3 * n)
+    keep = rng.uniform(0, 1, 3 * n) < (Rm + r * np.cos(v)) / (Rm + r)  # area density ~ (R + r cos v)
+    u, v = u[keep][:n], v[keep][:n]
+
+    def surf(u, v, dr=0.0):
+        rr = r + dr
+        return np.c_[(Rm + rr * np.cos(v)) * np.cos(u), (Rm + rr * np.cos(v)) * np.sin(u), rr * np.sin(v)]
+
+    pts = surf(u, v, noise * rng.normal(size=len(u)))
+    balls = [(surf(np.array([hu]), np.array([hv]))[0], float(br)) for hu, hv, br in holes]
+    return cut_balls(pts, balls), balls
+
+
+def curved_sheet_cloud(nx, ny, holes, *, seed, bend=0.5, jitter=0.15, noise=0.1):
+    """An open range-scan-like patch: a jittered ``nx`` x ``ny`` grid of pitch 1 wrapped isometrically onto a
+    cylinder (axis y) so that it turns through ``bend`` radians across x; ``holes`` = list of (i, j, ball radius)
+    at grid coordinates. Returns (points, balls)."""
+    rng = np.random.default_rng(seed)
+    X, Y = np.meshgrid(np.arange(nx, dtype=float), np.arange(ny, dtype=float))
+    xy = np.c_[X.ravel(), Y.ravel()] + rng.uniform(-jitter, jitter, (nx * ny, 2))
+    Rc = nx / bend
+
+    def surf(x, y, dz=0.0):
+        a = (x - nx / 2) / Rc
+        rr = Rc - dz
+        return np.c_[rr * np.sin(a), y, Rc - rr * np.cos(a)]
+
+    pts = surf(xy[:, 0], xy[:, 1], noise * rng.normal(size=len(xy)))
+    balls = [(surf(np.array([i]), np.array([j]))[0], float(br)) for i, j, br in holes]
+    return cut_balls(pts, balls), balls
+
+
+def slab_cloud(nx, ny, holes, *, seed, thickness=2.0, sampling="poisson", noise=0.1, jitter=0.15):
+    """A thin part: the two faces z = 0 and z = ``thickness`` of a slab, ``nx`` x ``ny`` each (points at density 1,
+    Poisson or a jittered grid), no side walls; ``holes`` = list of (x, y, z, ball radius). Returns
+    (points, balls)."""
+    rng = np.random.default_rng(seed)
+    faces = []
+    for z in (0.0, thickness):
+        if sampling == "poisson":
+            xy = rng.random((nx * ny, 2)) * [nx, ny]
+        else:
+            X, Y = np.meshgrid(np.arange(nx, dtype=float), np.arange(ny, dtype=float))
+            xy = np.c_[X.ravel(), Y.ravel()] + rng.uniform(-jitter, jitter, (nx * ny, 2))
+        faces.append(np.c_[xy, z + noise * rng.normal(size=len(xy))])
+    pts = np.concatenate(faces)
+    balls = [(np.array([x, y, z], dtype=float), float(br)) for x, y, z, br in holes]
+    return cut_balls(pts, balls), balls
+
+
+def density_step_sphere_cloud(n, holes, *, seed, factor=4.0, noise=0.1):
+    """A Poisson sphere ``factor`` times denser for z > 0 than for z < 0 (a density step at the equator, like the
+    overlap of two scans): ``n`` points before thinning the south (radius sqrt(n / 4 pi): spacing 1 in the north,
+    sqrt(factor) in the south); ``holes`` as for :func:`sphere_cloud`."""
+    rng = np.random.default_rng(seed + 1)
+    pts, balls = sphere_cloud(n, [], seed=seed, noise=noise)
+    pts = pts[(pts[:, 2] > 0) | (rng.random(len(pts)) < 1.0 / factor)]
+    R = float(np.sqrt(n / (4 * np.pi)))
+    balls = [(_unit(d) * R, float(r)) for d, r in holes]
+    return cut_balls(pts, balls), balls
+
+
+def scanline_sheet_cloud(holes, *, seed, along=1.0, across=3.0, size=400.0, sag=0.0005, jitter=0.1, noise=0.1):
+    """An open range-scan patch sampled in scanlines: points every ``along`` on lines ``across`` apart (jittered by
+    +-``jitter`` along and ``jitter`` (normal) across), on the bowl z = sag (x - size/2)^2; ``holes`` = list of
+    (x, y, ball radius). Returns (points, balls)."""
+    rng = np.random.default_rng(seed)
+    X, Y = np.meshgrid(np.arange(0.0, size, along), np.arange(0.0, size, across))
+    xy = np.c_[X.ravel(), Y.ravel()]
+    xy = xy + np.c_[rng.uniform(-jitter, jitter, len(xy)) * along, rng.normal(0.0, jitter, len(xy)) * along]
+    pts = np.c_[xy, noise * rng.normal(size=len(xy)) + sag * (xy[:, 0] - size / 2) ** 2]
+    balls = [(np.array([x, y, sag * (x - size / 2) ** 2]), float(r)) for x, y, r in holes]
+    return cut_balls(pts, balls), balls
+
+
+def cube_cloud(side, holes, *, seed, noise=0.1):
+    """Uniform random points on the 6 faces of the cube [0, side]^3 (sharp edges and corners; ``6 side^2`` points,
+    spacing 1); ``holes`` = list of (centre on a face (3,), ball radius). Returns (points, balls)."""
+    rng = np.random.default_rng(seed)
+    n = int(6 * side * side)
+    face = rng.integers(0, 6, n)
+    uv = rng.random((n, 2)) * side
+    pts = np.empty((n, 3))
+    axis, level = face // 2, (face % 2) * float(side)
+    for a in range(3):
+        m = axis == a
+        o = [i for i in range(3) if i != a]
+        pts[m, a] = level[m] + noise * rng.normal(size=int(m.sum()))
+        pts[m, o[0]], pts[m, o[1]] = uv[m, 0], uv[m, 1]
+    balls = [(np.asarray(c, dtype=float), float(r)) for c, r in holes]
+    return cut_balls(pts, balls), balls

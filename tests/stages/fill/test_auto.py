@@ -7,6 +7,7 @@ from pipeline.registry import STAGES
 from pipeline.runner import inspect, resolve_pipeline
 from stages.base import StageError
 from stages.fill.auto import CANDIDATES, BlendSurface, FillAuto, pseudo_hole
+from stages.fill.biharmonic import FillBiharmonic
 from tests.conftest import make_scan
 
 
@@ -77,8 +78,13 @@ def test_picks_sensible_method_and_reports_candidates(request, case):
     assert p["reason"] == "cross-validation"
     assert set(p["cv_rmse"]) == {"biharmonic", "rbf"}
     for k, v in p["cv_rmse"].items():  # the measured values, not just their order
-        assert 0.5 * cv[k] < v < 2 * cv[k], (k, v)
-    assert p["candidate"] == min(p["cv_rmse"], key=p["cv_rmse"].get)
+        if v is None:  # stopped once it could not win: what it had reached is past the winner's whole score
+            v = p["cv_stopped"][k]["rmse_at_least"]
+            assert p["cv_rmse"][p["candidate"]] < v < 2 * cv[k], (k, v)
+        else:
+            assert 0.5 * cv[k] < v < 2 * cv[k], (k, v)
+    scores = {k: v for k, v in p["cv_rmse"].items() if v is not None}
+    assert p["candidate"] == min(scores, key=scores.get)
     assert p["method"] == CANDIDATES[p["candidate"]][0]
     assert len(p["problems"]) >= 1 and len(patch.extra["auto_cv"]["rbf"]) == len(p["problems"])
     # the choice against the truth: each candidate alone, on the hole itself (which the CV never sees)
@@ -203,3 +209,65 @@ def test_best_candidate_failing_on_the_real_hole_is_a_fallback_with_its_error(fo
         assert blend and patch.reason.startswith("blend of ") and "failed: LinAlgError: Matrix is singular" in \
             patch.reason.split(";")[0]
     assert _truth_rmse(found, patch, big) < 0.003  # measured: biharmonic 0.0011; ring plane 0.0061, flat 0.022
+
+
+def ridge(x, y):
+    """A step smoothed over 0.1 across the hole: the Powell-Sabin fill cross-validates best of biharmonic and
+    Powell-Sabin (measured 0.0047 against 0.0070), the RBF better still."""
+    return 0.2 * np.tanh((x - 0.5) / 0.05)
+
+
+def semisphere(x, y):
+    return np.sqrt(np.clip(0.25 - (x - 0.5) ** 2 - (y - 0.5) ** 2, 0, None))
+
+
+@pytest.fixture(scope="module")
+def found_ridge():
+    return inspect(make_scan(ridge, [(0.5, 0.5, 0.08)], n=100, noise=0.001),
+                   resolve_pipeline(None, settings={"project.frame": "z"}))
+
+
+@pytest.fixture(scope="module")
+def found_semisphere():
+    return inspect(make_scan(semisphere, [(0.5, 0.5, 0.1)], n=100, noise=0.001),
+                   resolve_pipeline(None, settings={"project.frame": "z"}))
+
+
+# (fixture, candidates, the choice, whether powell_sabin (the expensive candidate) stops early): measured
+# cross-validation errors: ridge biharmonic 0.0070, powell_sabin 0.0047, rbf lower; semisphere biharmonic
+# 0.0087, powell_sabin >= 0.019 after its first problem
+SCREEN_CASES = [
+    ("found_ridge", ["biharmonic", "powell_sabin"], "powell_sabin", False),
+    ("found_ridge", ["biharmonic", "rbf", "powell_sabin"], "rbf", True),
+    ("found_semisphere", ["biharmonic", "powell_sabin"], "biharmonic", True),
+]
+
+
+@pytest.mark.parametrize("case, candidates, choice, stops", SCREEN_CASES)
+def test_screening_keeps_the_choice_and_skips_what_cannot_win(request, case, candidates, choice, stops):
+    """The cross-validation stops a candidate once its errors so far exceed a finished candidate's whole sum:
+    the choice is the exhaustive one (every candidate on every problem), the expensive candidate runs all its
+    problems where it wins and fewer where it cannot."""
+    from stages.fill.auto import _problems
+
+    found = request.getfixturevalue(case)
+    (hole,) = [h for h in found.holes if h.skip_reason is None]
+    stage = FillAuto(candidates=candidates)
+    patch = stage.run(found.scan, found.field, hole)
+    p = patch.params
+    # exhaustive: every candidate on every problem
+    problems = _problems(found.scan, found.field, hole, stage["folds"])
+    _, _, full, none_stopped = stage._cross_validate(found.scan, found.field, stage._stages(), problems, stop=False)
+    assert none_stopped == {} and all(np.isfinite(v) for v in full.values())
+    assert p["candidate"] == choice == min(full, key=full.get)
+    assert p["cv_rmse"][choice] == full[choice]  # the winner's score is its whole score
+    ran = [e for e in patch.extra["auto_cv"]["powell_sabin"] if e is not None]  # problems it was filled on
+    if stops:
+        st = p["cv_stopped"]["powell_sabin"]
+        assert p["cv_rmse"]["powell_sabin"] is None and st["problems"] == len(ran) < st["of"] == len(problems)
+        # what it had reached is a lower bound of its whole score, already past the winner's
+        assert full[choice] < st["rmse_at_least"] <= full["powell_sabin"]
+    else:
+        assert "powell_sabin" not in p.get("cv_stopped", {}) and len(ran) == len(problems)
+        assert p["cv_rmse"]["powell_sabin"] == full["powell_sabin"]
+

@@ -109,5 +109,8 @@ def test_invalid_options():
         Project(cell_size=-1)
     with pytest.raises(StageError, match=r"^project: unknown option 'cel_size' \(did you mean 'cell_size'\?\)$"):
         Project(cel_size=1)
-    with pytest.raises(StageError, match=r"^project: option 'frame' must be one of 'auto', 'x', 'y', 'z', got 'w'$"):
+    with pytest.raises(StageError, match=r"^project: option 'frame' must be one of 'auto', 'plane', 'local', 'x', 'y', "
+                                         r"'z', got 'w'$"):
         Project(frame="w")
+    with pytest.raises(StageError, match=r"^project: option 'local_radius' must be >= 0.2, got 0.1$"):
+        Project(local_radius=0.1)

@@ -5,17 +5,18 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .base import Option, Stage
-from .types import Frame, HeightField, Scan
-from .validate import auto_or, choice, number, vector3
+from stages.base import Option, Stage
+from stages.types import Frame, HeightField, Scan
+from stages.validate import auto_or, choice, number, vector3
 
-__all__ = ["Project", "fit_plane_frame", "axis_frame", "normal_frame", "median_spacing", "bin_heights", "folded_fraction", "face_coverage"]
+__all__ = ["Project", "frame_from_normal", "fit_plane_frame", "axis_frame", "normal_frame", "median_spacing",
+           "bin_heights", "folded_fraction", "face_coverage"]
 
 _AGGREGATES = ("mean", "median", "min", "max")
 _SAMPLE = 200_000  # points used to fit the frame: a plane is well determined long before that
 
 
-def _frame_from_normal(normal, origin):
+def frame_from_normal(normal, origin):
     """Right-handed frame with local z = ``normal``; local x is the scan x axis projected on the plane (the scan
     y axis when the normal is close to x), so nearly equal normals give nearly equal frames."""
     n = np.asarray(normal, dtype=float)
@@ -44,7 +45,7 @@ def axis_frame(points, axis):
 
 def normal_frame(points, normal):
     """Frame whose height is along an explicit normal (3,)."""
-    return _frame_from_normal(normal, np.median(_sample(points, _SAMPLE), axis=0))
+    return frame_from_normal(normal, np.median(_sample(points, _SAMPLE), axis=0))
 
 
 def _lmeds_plane(q, *, trials=300, seed=0):
@@ -110,7 +111,7 @@ def fit_plane_frame(points, *, iterations=5, seed=0):
     big = int(np.argmax(np.abs(normal)))
     if normal[2] < 0 if abs(normal[2]) > 1e-6 else normal[big] < 0:
         normal = -normal
-    return _frame_from_normal(normal, origin + np.average(q, axis=0, weights=w))
+    return frame_from_normal(normal, origin + np.average(q, axis=0, weights=w))
 
 
 def folded_fraction(local, *, seed=0, sample=200_000, per_cell=12):
@@ -216,14 +217,21 @@ def _nn_median(pts, query):
     distinct points remain.
     """
     d, _ = cKDTree(pts).query(query, k=2)
-    if not (d[:, 1] == 0).any():
-        return float(np.median(d[:, 1]))
-    pts = np.unique(pts, axis=0)
-    query = np.unique(query, axis=0)
-    if len(pts) < 2:
-        return 0.0
-    d, _ = cKDTree(pts).query(query, k=2)
-    return float(np.median(d[:, 1]))
+    if (d[:, 1] == 0).any():
+        pts = np.unique(pts, axis=0)
+        query = np.unique(query, axis=0)
+        if len(pts) < 2:
+            return 0.0
+        d, _ = cKDTree(pts).query(query, k=2)
+    spacing = float(np.median(d[:, 1]))
+    tol = 1e-9 * float(np.ptp(pts, axis=0).max(initial=0.0))
+    if 0 < spacing <= tol:
+        # points that coincide in xy to rounding (the two faces of a thin closed part seen edge-on): the spacing
+        # is the distance to the nearest point not at the same spot
+        d, _ = cKDTree(pts).query(query, k=min(16, len(pts)))
+        d = np.where(d > tol, d, np.inf).min(axis=1)
+        spacing = float(np.median(d[np.isfinite(d)])) if np.isfinite(d).any() else 0.0
+    return spacing
 
 
 def bin_heights(local, *, cell_size, aggregate="mean"):
@@ -321,11 +329,23 @@ def face_coverage(local_xy, faces, *, grid_origin, cell_size, shape):
 class Project(Stage):
     name = "project"
     kind = "project"
-    help = "Fit a local frame (best plane or an axis) and bin the scan into a height field."
+    help = ("Fit a local frame (best plane or an axis) and bin the scan into a height field; for an object scan, a "
+            "frame and a height field per hole.")
     options = (
-        Option("frame", "auto", "auto (robust best-fit plane), x, y, z, or an explicit normal [nx, ny, nz]",
+        Option("frame", "auto", "auto (one robust best-fit plane where the scan is 2.5D over it; a frame of its "
+               "own per hole for a closed mesh or a scan that is not), plane (one best-fit plane always), local "
+               "(a frame per hole always), x, y, z, or an explicit normal [nx, ny, nz]",
                lambda v, *, name: vector3(v, name=name) if isinstance(v, (list, tuple))
-               else choice(v, ("auto", "x", "y", "z"), name=name)),
+               else choice(v, ("auto", "plane", "local", "x", "y", "z"), name=name)),
+        Option("local_radius", 1.0, "local frames: a hole's neighbourhood reaches this many hole diameters from its "
+               "rim along the surface (at least 12 edge lengths)",
+               lambda v, *, name: number(v, name=name, min=0.2, max=10)),
+        Option("max_rim_tilt", 37.0, "local frames: a hole whose rim faces tilt more than this (degrees, on average) "
+               "in its frame is steep there and is closed by 3D fairing instead (stitch.fair)",
+               lambda v, *, name: number(v, name=name, min=0, max=90)),
+        Option("local_spacing_factor", 1.5, "local frames (meshes): cell size of a hole's height field as a multiple "
+               "of its vertex spacing (the faces cover the cells, so cells need not hold several vertices)",
+               lambda v, *, name: number(v, name=name, min=0.5, max=20)),
         Option("cell_size", "auto", "grid cell size in scan units, or auto (spacing_factor x median point spacing)",
                auto_or(lambda v, *, name: number(v, name=name, min=0, min_exclusive=True))),
         Option("spacing_factor", 3.0, "with cell_size = auto: cell size as a multiple of the median spacing",
@@ -334,24 +354,31 @@ class Project(Stage):
                lambda v, *, name: choice(v, _AGGREGATES, name=name)),
     )
 
-    def run(self, scan: Scan) -> HeightField:
-        points = scan.points
+    def global_frame(self, scan: Scan) -> Frame:
+        """The one frame of the whole scan: the option's axis or normal, else the robust best-fit plane."""
         frame_opt = self["frame"]
         if isinstance(frame_opt, list):
-            frame = normal_frame(points, frame_opt)
-        elif frame_opt == "auto":
-            try:
-                frame = fit_plane_frame(points)
-            except ValueError as err:
-                raise self.error(f"{scan.label}: {err}") from None
-        else:
-            frame = axis_frame(points, frame_opt)
+            return normal_frame(scan.points, frame_opt)
+        if frame_opt in ("x", "y", "z"):
+            return axis_frame(scan.points, frame_opt)
+        try:
+            return fit_plane_frame(scan.points)
+        except ValueError as err:
+            raise self.error(f"{scan.label}: {err}") from None
+
+    def run(self, scan: Scan, frame: Frame | None = None) -> HeightField:
+        """The scan's height field over the frame the options choose, or over ``frame`` (a hole's local frame)."""
+        points = scan.points
+        local_frame = frame is not None
+        if frame is None:
+            frame = self.global_frame(scan)
         local = frame.to_local(points)
         spacing = median_spacing(local[:, :2])
         if self["cell_size"] == "auto":
             if not spacing > 0:
                 raise self.error(f"{scan.label}: all points project to the same spot; cannot choose a cell size")
-            cell_size = self["spacing_factor"] * spacing
+            # a mesh's faces cover its cells: cells need not hold several vertices there
+            cell_size = self["local_spacing_factor" if local_frame and scan.is_mesh else "spacing_factor"] * spacing
         else:
             cell_size = self["cell_size"]
         try:

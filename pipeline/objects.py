@@ -1,0 +1,289 @@
+"""Object scans: each hole repaired in a frame of its own.
+
+A closed or wrap-around surface is no height field, but the neighbourhood of one hole usually is one over a plane
+of its own. :func:`find_sites` (meshes: boundary loops) and :func:`find_cloud_sites` (clouds: groups of boundary
+points) turn every hole into a small scan of its own (the rim's neighbourhood, grown along the surface), project it
+over its frame and detect the hole there, so the same fill stages, with their volume and area targets, work
+unchanged; ``stitch`` joins the patches back in 3D. A mesh hole with no height field (a loop round a thin part, a
+steep one) is handed to the stitch's 3D fairing instead.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from stages.project.local_frames import (edge_graph, local_frame, mesh_hole_loops, pca_normals, sheet_graph,
+                                         surface_neighbourhood, weld)
+from stages.project.stage import frame_from_normal
+from stages.types import HeightField, Hole, Scan
+
+__all__ = ["Site", "find_sites", "find_cloud_sites", "wants_local_frames", "MIN_RADIUS_EDGES", "CLOUD_FOLDED"]
+
+# a cloud's folded cells: a closed object's two sheets fold most of them (the sample bunny as a cloud: 67 %, a
+# sphere: 88 %), a range image's depth steps some (the sample disparity map: 11 %), which one frame serves well
+CLOUD_FOLDED = 0.3
+MIN_RADIUS_EDGES = 12  # a neighbourhood reaches at least this many edge lengths: the fill's ring (3 cells of
+#                        3 spacings) and some data beyond it
+
+
+@dataclass(frozen=True, eq=False)
+class Site:
+    """One hole of an object scan, as a height field of its own.
+
+    Attributes
+    ----------
+    id : int
+        1-based hole id in the scan.
+    rim : ndarray, shape (M,), int64
+        The hole's boundary loop, as welded indices into the scan's points (one index per position), in the
+        direction the faces around it run.
+    rim_faces : ndarray, shape (M,), int64
+        For each rim vertex, the index the original face across the rim uses (a mesh split at UV seams has several
+        vertices at one position): the patch's faces use these, so the repaired mesh is closed as it is read.
+    indices : ndarray, shape (K,), int64
+        The neighbourhood's points in the scan (the points of ``scan`` below, in this order).
+    scan : Scan or None
+        The neighbourhood as a mesh of its own (its faces re-indexed into ``indices``).
+    field : HeightField or None
+        ``scan`` projected over the hole's local frame.
+    hole : Hole or None
+        The hole in ``field``; None when the loop is smaller than a cell of it (the stitch closes such a loop
+        with its rim alone) or when the site is skipped.
+    skip_reason : str or None
+    fair_faces : ndarray, shape (F, 3), int64, or None
+        For a closed loop that is a height field in no frame: the (welded) faces around its rim, from which the
+        stitch can close it by 3D fairing instead.
+    """
+
+    id: int
+    rim: np.ndarray
+    rim_faces: np.ndarray
+    indices: np.ndarray
+    scan: Scan | None
+    field: HeightField | None
+    hole: Hole | None
+    skip_reason: str | None = None
+    fair_faces: np.ndarray | None = None
+
+
+def wants_local_frames(project, scan: Scan, field: HeightField, folded_warn: float) -> tuple[bool, str]:
+    """Whether ``project.frame`` sends this scan down the per-hole path, and why (for the report)."""
+    opt = project["frame"]
+    if opt == "local":
+        return True, "frame = local"
+    if opt != "auto":
+        return False, f"frame = {opt}"
+    limit = folded_warn if scan.is_mesh else CLOUD_FOLDED
+    if field.folded_fraction > limit:
+        return True, (f"not 2.5D over one plane ({100 * field.folded_fraction:.1f}% of cells hold several "
+                      "surfaces)")
+    if not scan.is_mesh:
+        return False, "2.5D over one plane" + (
+            f" (folded cells {100 * field.folded_fraction:.1f}%: depth steps, as in a range image, not an object; a "
+            f"cloud takes a frame per hole above {100 * CLOUD_FOLDED:.0f}%)" if field.folded_fraction > folded_warn
+            else "")
+    # a closed object thinner than a few cells folds no cell over one plane, yet is no height field: a mesh
+    # whose boundary loops are all holes (none its open border) is a closed object
+    wf = weld(scan.points)[np.asarray(scan.faces, dtype=np.int64)]
+    if not any(loop.border for loop in mesh_hole_loops(scan.points, wf, until_border=True)):
+        return True, "a closed surface (no boundary loop is its open border)"
+    return False, "2.5D over one plane"
+
+
+class _RimVertices:
+    """For a welded rim vertex, the index the original face across the rim uses: every boundary edge a -> b of the
+    welded faces, as it runs in its face, keyed to the original index of its start."""
+
+    def __init__(self, faces, canon):
+        n = int(canon.max(initial=0)) + 1
+        wf = canon[faces]
+        e = np.concatenate([wf[:, [0, 1]], wf[:, [1, 2]], wf[:, [2, 0]]])
+        start = np.concatenate([faces[:, 0], faces[:, 1], faces[:, 2]])
+        undirected = np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1])
+        _, inv, counts = np.unique(undirected, return_inverse=True, return_counts=True)
+        once = counts[inv] == 1
+        key = e[once, 0] * n + e[once, 1]
+        order = np.argsort(key)
+        self.n, self.key, self.start = n, key[order], start[once][order]
+
+    def __call__(self, loop):
+        if not len(self.key):
+            return loop.copy()
+        key = loop * self.n + np.roll(loop, -1)
+        pos = np.minimum(np.searchsorted(self.key, key), len(self.key) - 1)
+        return np.where(self.key[pos] == key, self.start[pos], loop)  # not found (a degenerate face): welded
+
+
+def find_sites(scan: Scan, project, detect) -> tuple[list[Site], int]:
+    """Every hole of a mesh as a :class:`Site`: welded boundary loops that are not the scan's border, each with
+    its neighbourhood (``project.local_radius`` hole diameters along the surface), its frame checked to make the
+    neighbourhood a height field, and the hole detected in that height field. Also returns how many loops were
+    judged the scan's open border (not holes). A hole that has a height field still goes to 3D fairing when it
+    is steep in its frame (``project.max_rim_tilt``)."""
+    points = scan.points
+    canon = weld(points)
+    faces = np.asarray(scan.faces, dtype=np.int64)
+    wf = canon[faces]
+    wf = wf[(wf[:, 0] != wf[:, 1]) & (wf[:, 1] != wf[:, 2]) & (wf[:, 2] != wf[:, 0])]
+    all_loops = mesh_hole_loops(points, wf, borders=detect["borders"])
+    loops = [loop for loop in all_loops if not loop.border]
+    borders = len(all_loops) - len(loops)
+    if not loops:
+        return [], borders
+    graph = edge_graph(points, wf)
+    edge = float(np.median(graph.data))
+    rim_original = _RimVertices(faces, canon)
+    tree = cKDTree(points)
+    # the faces at each vertex (CSR): a neighbourhood's faces without a pass over all the faces per hole
+    vertex_faces = np.argsort(wf.ravel(), kind="stable") // 3
+    vf_start = np.searchsorted(np.sort(wf.ravel()), np.arange(len(points) + 1))
+    sites = []
+    for k, loop in enumerate(loops, start=1):
+        rim = loop.vertices
+        empty = dict(id=k, rim=rim, rim_faces=rim, indices=rim, scan=None, field=None, hole=None)
+        if not loop.closed:
+            sites.append(Site(**empty, skip_reason="its boundary edges do not close into a loop (faces flipped "
+                                                   "or non-manifold at the rim)"))
+            continue
+        if len(np.unique(rim)) != len(rim):
+            sites.append(Site(**empty, skip_reason="the loop passes twice through a vertex (a pinch)"))
+            continue
+        rim_pts = points[rim]
+        diameter = 2.0 * float(np.max(np.linalg.norm(rim_pts - rim_pts.mean(axis=0), axis=1)))
+        radius = max(project["local_radius"] * diameter, MIN_RADIUS_EDGES * edge)
+        near = np.sort(tree.query_ball_point(rim_pts.mean(axis=0), radius + 0.5 * diameter))
+        idx, _ = surface_neighbourhood(graph, rim, radius, candidates=near)
+        inside = np.zeros(len(points), dtype=bool)
+        inside[idx] = True
+        sub = wf[np.unique(np.concatenate([vertex_faces[a:b] for a, b in zip(vf_start[idx], vf_start[idx + 1])]))]
+        sub = sub[inside[sub].all(axis=1)]
+        around = sub  # the whole neighbourhood's faces (sub is trimmed to its height field below)
+        frame, keep, reason = local_frame(points, sub, rim)
+        if frame is None:
+            sites.append(Site(**dict(empty, indices=idx, rim_faces=rim_original(rim)),
+                              skip_reason=reason, fair_faces=_faces_near(sub, rim, rings=2)))
+            continue
+        sub = sub[keep]
+        idx = np.unique(sub)
+        tilt = _mean_rim_tilt(points, sub, rim, frame.normal)
+        if tilt > project["max_rim_tilt"]:
+            # heights are poorly conditioned where the surface stands steep in the frame; on the test objects
+            # 3D fairing did better on every such hole (README, Object scans)
+            sites.append(Site(**dict(empty, indices=idx, rim_faces=rim_original(rim)),
+                              skip_reason=f"steep in its own frame (rim faces tilted {tilt:.0f} degrees on average, "
+                                          f"above max_rim_tilt = {project['max_rim_tilt']:g})",
+                              fair_faces=_faces_near(around, rim, rings=2)))
+            continue
+        lookup = np.full(len(points), -1, dtype=np.int64)
+        lookup[idx] = np.arange(len(idx))
+        local_scan = Scan(points=points[idx], faces=lookup[sub],
+                          colors=None if scan.colors is None else scan.colors[idx],
+                          normals=None if scan.normals is None else scan.normals[idx],
+                          intensity=None if scan.intensity is None else scan.intensity[idx],
+                          source=scan.source, format=scan.format)
+        field = project.run(local_scan, frame=frame)
+        holes, _ = detect.detect(local_scan, field)
+        hole = _hole_inside(holes, field, frame.to_local(rim_pts)[:, :2])
+        rim_ids = rim_original(rim)
+        if hole is not None and hole.skip_reason is not None and hole.skip_reason.startswith("not 2.5D"):
+            # the ring folds at the height field's resolution (a steep, tight part): no height-field fill there
+            sites.append(Site(id=k, rim=rim, rim_faces=rim_ids, indices=idx, scan=None, field=None, hole=None,
+                              skip_reason=hole.skip_reason,
+                              fair_faces=_faces_near(around, rim, rings=2)))
+            continue
+        site = Site(id=k, rim=rim, rim_faces=rim_ids, indices=idx, scan=local_scan, field=field,
+                    hole=None if hole is None else replace(hole, id=k),
+                    skip_reason=None if hole is None else hole.skip_reason)
+        sites.append(site)
+    return sites, borders
+
+
+def find_cloud_sites(scan: Scan, project, detect) -> tuple[list[Site], int]:
+    """Every hole of a point cloud of an object as a :class:`Site`.
+
+    Holes are groups of boundary points around empty regions larger than the local sampling explains
+    (:func:`stages.detect.boundary.cloud_hole_rims`); the open border of a scan is not one. Each hole's
+    neighbourhood is grown along a k-NN graph that keeps to the surface (no edge through the air to the far side
+    of a thin part), its frame is the rim's mean tangent-plane normal, and the hole is detected again in the
+    neighbourhood's height field by the usual ``detect`` stage (its cells: ``project.spacing_factor`` spacings,
+    as for any cloud). Also returns how many boundary groups were judged the scan's open border.
+    """
+    from stages.detect.boundary import cloud_hole_rims
+
+    points = scan.points
+    try:
+        rims = cloud_hole_rims(points, normals=scan.normals, false_rate=detect["false_rate"],
+                               min_spacings=detect["min_spacings"],
+                               border="auto" if detect["borders"] == "auto" else "none")
+    except ValueError as err:
+        raise detect.error(f"{scan.label}: {err}") from None
+    holes = [r for r in rims if not r.border]
+    if not holes:
+        return [], len(rims)
+    normals = pca_normals(points)
+    graph = sheet_graph(points, normals)
+    cos_max = np.cos(np.deg2rad(84.0))
+    sites = []
+    for k, rim in enumerate(holes, start=1):
+        radius = max(project["local_radius"] * 2.0 * rim.radius, MIN_RADIUS_EDGES * rim.spacing)
+        idx, _ = surface_neighbourhood(graph, rim.indices, radius)
+        idx = idx[np.abs(normals[idx] @ rim.normal) > cos_max]  # the part that can be a height field over it
+        base = dict(id=k, rim=rim.indices, rim_faces=rim.indices, indices=idx)
+        if len(idx) < 20:
+            sites.append(Site(**base, scan=None, field=None, hole=None,
+                              skip_reason=f"only {len(idx)} points around the hole face its frame"))
+            continue
+        frame = frame_from_normal(rim.normal, rim.centre)
+        local_scan = Scan(points=points[idx], colors=None if scan.colors is None else scan.colors[idx],
+                          normals=None if scan.normals is None else scan.normals[idx],
+                          intensity=None if scan.intensity is None else scan.intensity[idx],
+                          source=scan.source, format=scan.format)
+        field = project.run(local_scan, frame=frame)
+        found, _ = detect.detect(local_scan, field)
+        # the hole whose centroid is nearest the rim's centre, within its radius
+        near = [(float(np.hypot(*h.centroid)), h) for h in found]
+        near = [dh for dh in near if dh[0] <= rim.radius]
+        if not near:
+            sites.append(Site(**base, scan=None, field=None, hole=None,
+                              skip_reason="its gap is not a hole of its own height field (narrower than a cell)"))
+            continue
+        hole = min(near, key=lambda dh: dh[0])[1]
+        sites.append(Site(**base, scan=local_scan, field=field, hole=replace(hole, id=k),
+                          skip_reason=hole.skip_reason))
+    return sites, len(rims) - len(holes)
+
+
+def _mean_rim_tilt(points, faces, rim, normal):
+    """Area-weighted mean angle (degrees) between the frame's normal and the faces on the rim."""
+    t = points[faces[np.isin(faces, rim).any(axis=1)]]
+    fn = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    area = np.linalg.norm(fn, axis=1)
+    cos = np.clip(fn @ normal / np.maximum(area, 1e-300), -1.0, 1.0)
+    return float(np.degrees(np.sum(area * np.arccos(cos)) / max(area.sum(), 1e-300)))
+
+
+def _faces_near(faces, rim, *, rings):
+    """The faces within ``rings`` rings of the rim's vertices."""
+    near = np.unique(rim)
+    for _ in range(rings):
+        sel = np.isin(faces, near).any(axis=1)
+        near = np.unique(faces[sel])
+    return faces[sel]
+
+
+def _hole_inside(holes, field, rim_xy):
+    """The detected hole with the most cells inside the rim polygon, or None (a loop smaller than a cell)."""
+    from matplotlib.path import Path as PolyPath
+
+    poly = PolyPath(rim_xy)
+    best, best_n = None, 0
+    for hole in holes:
+        rows, cols = hole.window
+        rr, cc = np.nonzero(hole.mask)
+        n = int(poly.contains_points(field.cell_centers(rr + rows.start, cc + cols.start)).sum())
+        if n > best_n:
+            best, best_n = hole, n
+    return best

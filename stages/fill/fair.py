@@ -1,0 +1,153 @@
+"""Fairing in 3D: a patch for a hole that is a height field in no frame (a loop wrapped round a thin part).
+
+:func:`fair_loop` is a pure kernel. The patch is a disc: the rim is laid on a circle by arc length, Triangle
+fills the circle with quality triangles at the rim's edge length (the count from the rim's area), and the new
+vertices' 3D positions solve a discrete polyharmonic equation with the rim and the rings of original vertices
+around it fixed: the tri-Laplacian Δ³x = 0 where two rings of faces are whole (curvature-continuous to them), else
+the bi-Laplacian Δ²x = 0 (tangent-continuous), first with uniform weights, then re-solved with cotangent weights
+of the last positions (Liepa 2003; CGAL's ``triangulate_refine_and_fair_hole`` and MeshLib's ``fillHoleNicely``
+fair alike). No volume or area target: those need a height field.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse.linalg import spsolve
+
+__all__ = ["fair_loop"]
+
+# after the solve with uniform weights, REWEIGHT solves with cotangent weights at the last positions, each step
+# taken half way (DAMP): undamped, the re-solves oscillate. On bone.ply's three holes: 7.1e-3 of the diagonal
+# uniform, 4.5e-3 reweighted (chosen there and on the bunny: not a held-out figure)
+REWEIGHT = 6
+DAMP = 0.5
+# the Laplacian's power where two rings of faces are whole: the tri-Laplacian (on bone.ply, uniform weights:
+# 7.1e-3 of the diagonal against 9.3e-3 with the bi-Laplacian)
+ORDER = 3
+
+
+def _cotangent_weights(n, faces, x):
+    """Symmetric (n, n) cotangent weights of a mesh at positions x, clamped positive (an obtuse pair of angles
+    would give a negative weight and an indefinite system)."""
+    rows, cols, vals = [], [], []
+    for k in range(3):
+        i, j, o = faces[:, k], faces[:, (k + 1) % 3], faces[:, (k + 2) % 3]
+        u, v = x[i] - x[o], x[j] - x[o]
+        cot = np.einsum("ij,ij->i", u, v) / np.maximum(np.linalg.norm(np.cross(u, v), axis=1), 1e-300)
+        rows += [i, j]
+        cols += [j, i]
+        vals += [0.5 * cot, 0.5 * cot]
+    a = sparse.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n)).tocsr()
+    a.data = np.maximum(a.data, 1e-3 * np.abs(a.data).mean())
+    return a
+
+
+def _umbrella(n, faces, x=None):
+    """Laplacian (n, n) of a triangle mesh, L x = weighted mean of the neighbours - x: uniform weights, or with
+    positions ``x`` (n, 3) cotangent weights (the geometry's own, not the triangulation's)."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e = np.unique(np.sort(e, axis=1), axis=0)
+    if x is None:
+        a = sparse.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
+                              shape=(n, n)).tocsr()
+    else:
+        a = _cotangent_weights(n, faces, x)
+    deg = np.asarray(a.sum(axis=1)).ravel()
+    return sparse.diags(1.0 / np.maximum(deg, 1)) @ a - sparse.identity(n)
+
+
+def _fans_closed(faces, vertices):
+    """True when every edge at each of ``vertices`` is shared by two of ``faces`` (their fans are whole)."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e = e[np.isin(e, vertices).any(axis=1)]
+    _, counts = np.unique(np.sort(e, axis=1), axis=0, return_counts=True)
+    return bool(np.all(counts == 2))
+
+
+def fair_loop(points, faces, rim, *, edge):
+    """A faired disc patch closing a boundary loop.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+    faces : ndarray, shape (F, 3), int64
+        Original faces around the rim, indexing ``points``; they run ``rim[i] -> rim[i + 1]`` along the rim. With
+        the faces of two rings the patch is curvature-continuous (tri-Laplacian), with one ring tangent-continuous
+        (bi-Laplacian).
+    rim : ndarray, shape (M,), int64
+        The loop, ``M >= 3``.
+    edge : float
+        Target edge length of the patch (the rim's own, typically).
+
+    Returns
+    -------
+    new_points : ndarray, shape (K, 3)
+        The patch's inner vertices.
+    patch_faces : ndarray, shape (T, 3), int64
+        Indices into ``rim`` (0..M-1) then ``new_points`` (M..M+K-1); they run against the faces across the rim.
+
+    Raises
+    ------
+    ValueError
+        Bad shapes, a loop of fewer than 3 vertices, or a triangulation that does not follow the rim.
+    """
+    import triangle
+
+    points = np.asarray(points, dtype=np.float64)
+    rim = np.asarray(rim, dtype=np.int64)
+    faces = np.asarray(faces, dtype=np.int64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"fair_loop: points must have shape (N, 3), got {points.shape}")
+    m = len(rim)
+    if m < 3 or len(np.unique(rim)) != m:
+        raise ValueError(f"fair_loop: the rim must be a loop of at least 3 distinct vertices, got {m}")
+    if not edge > 0:
+        raise ValueError(f"fair_loop: edge must be > 0, got {edge}")
+    p = points[rim]
+    c = p.mean(axis=0)
+    fan_area = 0.5 * float(np.linalg.norm(np.cross(p - c, np.roll(p, -1, axis=0) - c), axis=1).sum())
+    seg = np.linalg.norm(np.roll(p, -1, axis=0) - p, axis=1)
+    theta = 2 * np.pi * np.r_[0.0, np.cumsum(seg)[:-1]] / seg.sum()
+    circle = np.c_[np.cos(theta), np.sin(theta)]
+    # triangles of an equilateral mesh at the edge length, in the circle's (scaled) area
+    n_tri = max(fan_area / (0.433 * edge * edge), 1.0)
+    max_area = 0.5 * m * np.sin(2 * np.pi / m) / n_tri
+    res = triangle.triangulate({"vertices": circle, "segments": np.c_[np.arange(m), (np.arange(m) + 1) % m]},
+                               f"pq25YQa{max_area:.12f}")
+    if "triangles" not in res or not np.allclose(res["vertices"][:m], circle):
+        raise ValueError("fair_loop: the disc triangulation moved the rim")
+    tri = res["triangles"].astype(np.int64)
+    k = len(res["vertices"]) - m
+    # the mesh to fair over: the patch (rim = 0..m-1, inner = m..m+k-1) and the original faces around the rim
+    ring_ids = np.setdiff1d(np.unique(faces), rim)
+    local = np.full(int(max(points.shape[0], 1)), -1, dtype=np.int64)
+    local[rim] = np.arange(m)
+    local[ring_ids] = m + k + np.arange(len(ring_ids))
+    ring_faces = local[faces]
+    ring_faces = ring_faces[(ring_faces >= 0).all(axis=1)]
+    n = m + k + len(ring_ids)
+    all_faces = np.r_[tri, ring_faces]
+    # the tri-Laplacian reads the Laplacian at the first ring of vertices around the rim: only where their fans of
+    # faces are whole (the faces of two rings were given); otherwise the bi-Laplacian
+    ring1 = np.setdiff1d(np.unique(ring_faces[np.isin(ring_faces, np.arange(m)).any(axis=1)]), np.arange(m))
+    order = ORDER if _fans_closed(all_faces, ring1) else 2
+    unknown = np.arange(m, m + k)
+    known = np.r_[np.arange(m), np.arange(m + k, n)]
+    x_known = np.r_[p, points[ring_ids]]
+    inner = np.zeros((0, 3))
+    x = None
+    for _ in range(REWEIGHT + 1 if k else 0):
+        lap = _umbrella(n, all_faces, x)
+        bi = lap
+        for _ in range(order - 1):
+            bi = bi @ lap
+        bi = bi.tocsr()
+        a_uu = bi[unknown][:, unknown].tocsc()
+        rhs = -(bi[unknown][:, known] @ x_known)
+        solved = np.column_stack([spsolve(a_uu, rhs[:, d]) for d in range(3)])
+        inner = solved if x is None else DAMP * solved + (1 - DAMP) * inner
+        x = np.r_[p, inner, points[ring_ids]]
+    # the disc runs rim[i] -> rim[i+1] counter-clockwise; the original faces do too, so the patch turns round
+    tri = tri[:, [0, 2, 1]]
+    return inner, tri

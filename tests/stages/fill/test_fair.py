@@ -1,0 +1,64 @@
+"""3D fairing of a loop (the patch of a hole that is a height field in no frame)."""
+
+import numpy as np
+import pytest
+
+from sample_scans import objects
+from stages.fill.fair import fair_loop
+from stages.project.local_frames import mesh_hole_loops
+from stages.stitch import boundary_edges
+
+
+def _disc_mesh(n=24, rings=3):
+    """A flat annulus (radius 1..1+rings*0.25) around a hole of radius 1, counter-clockwise from +z."""
+    pts, faces = [], []
+    for r in range(rings + 1):
+        t = 2 * np.pi * (np.arange(n) + 0.5 * r) / n
+        pts.append(np.c_[(1 + 0.25 * r) * np.cos(t), (1 + 0.25 * r) * np.sin(t), np.zeros(n)])
+    for r in range(rings):
+        a, b = r * n + np.arange(n), (r + 1) * n + np.arange(n)
+        faces += [np.c_[a, b, np.roll(a, -1)], np.c_[np.roll(a, -1), b, np.roll(b, -1)]]
+    return np.concatenate(pts), np.concatenate(faces)
+
+
+def test_a_flat_loop_gets_a_flat_patch_that_closes_it():
+    v, f = _disc_mesh()
+    loop = mesh_hole_loops(v, f, borders="fill")
+    rim = [lp for lp in loop if np.allclose(np.linalg.norm(v[lp.vertices, :2], axis=1), 1.0)][0].vertices
+    inner, tri = fair_loop(v, f, rim, edge=2 * np.pi / 24)
+    assert len(inner) > 20 and np.abs(inner[:, 2]).max() < 1e-9  # a plane reproduces itself
+    assert np.all(np.linalg.norm(inner[:, :2], axis=1) < 1.0)
+    # the patch closes the loop: its boundary is the rim, run against the faces around it
+    ids = np.r_[rim, len(v) + np.arange(len(inner))]
+    out = np.r_[f, ids[tri]]
+    assert len(boundary_edges(out)) == len(boundary_edges(f)) - len(rim)
+    directed = np.concatenate([out[:, [0, 1]], out[:, [1, 2]], out[:, [2, 0]]])
+    assert len(np.unique(directed, axis=0)) == len(directed)
+
+
+def test_a_cap_of_a_sphere_is_faired_closer_than_flat():
+    s = objects.sphere(subdivisions=4)
+    c = np.array([[0.0, 0.0, 1.0]])
+    v, f, removed = objects.cut_ball_holes(s.vertices, s.faces, c, [0.5])
+    rim = mesh_hole_loops(v, f)[0].vertices
+    edge = float(np.median(np.linalg.norm(v[rim] - np.roll(v[rim], 1, axis=0), axis=1)))
+    one_ring = np.isin(f, rim).any(axis=1)
+    two_rings = np.isin(f, np.unique(f[one_ring])).any(axis=1)
+    flat_z = v[rim, 2].mean()
+    # RMS distance of the new vertices to the sphere, measured: 4.9e-3 with two rings of faces (tri-Laplacian),
+    # 2.4e-3 with one (bi-Laplacian); the flat fill at the rim's height: 8.7e-2 (the cap rises 0.13)
+    for faces, bound in ((f[two_rings], 6e-3), (f[one_ring], 3e-3)):
+        inner, _ = fair_loop(v, faces, rim, edge=edge)
+        rms = np.sqrt(np.mean((np.linalg.norm(inner, axis=1) - 1.0) ** 2))
+        flat = np.sqrt(np.mean((np.linalg.norm(np.c_[inner[:, :2], np.full(len(inner), flat_z)], axis=1) - 1) ** 2))
+        assert rms < bound < flat, (len(faces), rms, flat)
+
+
+def test_invalid_input():
+    v, f = _disc_mesh()
+    with pytest.raises(ValueError, match=r"^fair_loop: points must have shape \(N, 3\), got \(96, 2\)$"):
+        fair_loop(v[:, :2], f, np.arange(3), edge=0.1)
+    with pytest.raises(ValueError, match=r"^fair_loop: the rim must be a loop of at least 3 distinct vertices, got 2$"):
+        fair_loop(v, f, np.arange(2), edge=0.1)
+    with pytest.raises(ValueError, match=r"^fair_loop: edge must be > 0, got 0.0$"):
+        fair_loop(v, f, np.arange(3), edge=0.0)
