@@ -560,7 +560,11 @@ def _stitch_sites(stitch, scan: Scan, sites, patches) -> Stitched:
             ids = np.r_[site.rim_faces, offset + np.arange(len(inner))]
             faces.append(ids[tri])
             new_pts.append(inner)
-            new_normals.append(_vertex_normals(np.r_[rim_scan, inner], tri)[len(rim_scan):])
+            n_fair = _vertex_normals(np.r_[rim_scan, inner], tri)[len(rim_scan):]
+            if scan.normals is not None and len(n_fair) and \
+                    np.sum(scan.normals[site.rim] @ n_fair.mean(axis=0)) < 0:
+                n_fair = -n_fair  # the scan's own convention (normals toward the scanner or away)
+            new_normals.append(n_fair)
             if values:
                 near = site.rim[cKDTree(rim_scan).query(inner)[1]] if len(inner) else np.zeros(0, dtype=np.int64)
                 new_values.append(np.hstack([v[near] for v in values]))

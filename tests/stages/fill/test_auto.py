@@ -7,7 +7,6 @@ from pipeline.registry import STAGES
 from pipeline.runner import inspect, resolve_pipeline
 from stages.base import StageError
 from stages.fill.auto import CANDIDATES, BlendSurface, FillAuto, pseudo_hole
-from stages.fill.biharmonic import FillBiharmonic
 from tests.conftest import make_scan
 
 
