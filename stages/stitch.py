@@ -200,7 +200,8 @@ class Stitch(Stage):
             ring = field.frame.to_local(scan.points[hole.ring_indices])
             density = len(ring) / max(float(hole.ring_mask.sum()) * field.cell_size**2, 1e-300)
             spacing = 1.0 / np.sqrt(density)
-            xy = hole_samples(region, spacing, seed=self["seed"] + hole.id)
+            # a raster's new points are its missing nodes; a cloud's come at its own density, jittered
+            xy = region.cell_centers if field.gridded else hole_samples(region, spacing, seed=self["seed"] + hole.id)
             if not len(xy):
                 xy = region.cell_centers
             z = np.asarray(patch.surface(xy), dtype=float)

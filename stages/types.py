@@ -150,6 +150,9 @@ class HeightField:
     folded_fraction : float
         Fraction of occupied cells whose points spread over more than one surface (height spread far above the
         local noise): a measure of how far the scan is from 2.5D over this frame.
+    gridded : bool
+        The scan is a raster's nodes and the grid is its own: one node a cell, at the cell's centre (new points
+        go on the missing nodes).
     """
 
     frame: Frame
@@ -162,6 +165,7 @@ class HeightField:
     folded_fraction: float = 0.0
     spacing: float = 0.0
     covered: np.ndarray | None = None
+    gridded: bool = False
 
     def __post_init__(self):
         for name in ("grid_origin", "height", "count", "point_cell", "covered"):

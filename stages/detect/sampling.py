@@ -74,7 +74,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-__all__ = ["SamplingHoles", "detect_sampling_holes", "grid_like"]
+__all__ = ["raster_lattice", "SamplingHoles", "detect_sampling_holes", "grid_like"]
 
 _EIGHT = np.ones((3, 3), dtype=bool)
 _L1, _L2 = 0.01, 0.001          # tail-fit levels: chance gaps per point above q1, q2
@@ -367,6 +367,26 @@ def _detect_lattice(xy, sample=20_000):
     if sy is None or abs(sx[0] - sy[0]) > 1e-9 * max(sx[0], sy[0]):
         return None
     return sx[0], sx[1], sy[1]
+
+
+def raster_lattice(xy, *, min_fill=0.25):
+    """The lattice of a raster handed over as points: ``(pitch, x0, y0)`` when every point lies on one
+    axis-aligned square lattice (to 1e-6 of the pitch) and the points hold at least ``min_fill`` of its nodes in
+    their bounding box, else None. The fill test keeps out clouds whose coordinates are merely quantised (LAS
+    integers at 1 mm lie on a lattice too, with one node in millions taken).
+
+    Parameters
+    ----------
+    xy : ndarray, shape (N, 2)
+    """
+    if len(xy) < 4:
+        return None
+    lattice = _detect_lattice(xy)
+    if lattice is None:
+        return None
+    h = lattice[0]
+    nodes = np.prod(np.rint(np.ptp(xy, axis=0) / h) + 1)
+    return lattice if len(xy) >= min_fill * nodes else None
 
 
 def _gridded(xy, lattice, *, min_spacings, false_rate, return_distance):

@@ -234,7 +234,24 @@ def _nn_median(pts, query):
     return spacing
 
 
-def bin_heights(local, *, cell_size, aggregate="mean"):
+def _raster(xy):
+    """The lattice (pitch, x0, y0) of points that are a raster's nodes, or None (relative to their median: a
+    georeferenced raster's coordinates keep their digits)."""
+    from stages.detect.sampling import raster_lattice
+
+    centre = np.median(_sample(xy, _SAMPLE), axis=0)
+    lattice = raster_lattice(xy - centre)
+    return None if lattice is None else (lattice[0], lattice[1] + centre[0], lattice[2] + centre[1])
+
+
+def _centred_origin(xy, lattice):
+    """Grid origin that puts the lattice's nodes at cell centres, one empty cell of margin all round."""
+    h, x0, y0 = lattice
+    lo = xy.min(axis=0)
+    return np.array([x0 + h * (np.rint((lo[0] - x0) / h) - 1.5), y0 + h * (np.rint((lo[1] - y0) / h) - 1.5)])
+
+
+def bin_heights(local, *, cell_size, aggregate="mean", grid_origin=None):
     """Bin local points into a grid; vectorised (bincount / sort), no loop over points.
 
     Parameters
@@ -243,6 +260,9 @@ def bin_heights(local, *, cell_size, aggregate="mean"):
         Local coordinates, z = height.
     cell_size : float
     aggregate : {'mean', 'median', 'min', 'max'}
+    grid_origin : ndarray, shape (2,), optional
+        The lower-left corner of cell (0, 0), at least a cell below and left of every point; default: on a
+        multiple of the cell size.
 
     Returns
     -------
@@ -254,8 +274,9 @@ def bin_heights(local, *, cell_size, aggregate="mean"):
     h = float(cell_size)
     x, y, z = local[:, 0], local[:, 1], local[:, 2]
     x0, y0 = x.min(), y.min()
-    # one empty cell of margin all round: the outside is then connected around the scan
-    grid_origin = np.array([np.floor(x0 / h) * h - h, np.floor(y0 / h) * h - h])
+    if grid_origin is None:
+        # one empty cell of margin all round: the outside is then connected around the scan
+        grid_origin = np.array([np.floor(x0 / h) * h - h, np.floor(y0 / h) * h - h])
     ix = ((x - grid_origin[0]) / h).astype(np.int64)
     iy = ((y - grid_origin[1]) / h).astype(np.int64)
     nx, ny = int(ix.max()) + 2, int(iy.max()) + 2
@@ -346,7 +367,8 @@ class Project(Stage):
         Option("local_spacing_factor", 1.5, "local frames (meshes): cell size of a hole's height field as a multiple "
                "of its vertex spacing (the faces cover the cells, so cells need not hold several vertices)",
                lambda v, *, name: number(v, name=name, min=0.5, max=20)),
-        Option("cell_size", "auto", "grid cell size in scan units, or auto (spacing_factor x median point spacing)",
+        Option("cell_size", "auto", "grid cell size in scan units, or auto (spacing_factor x median point spacing; "
+               "a raster's own pitch when the points are a raster's nodes)",
                auto_or(lambda v, *, name: number(v, name=name, min=0, min_exclusive=True))),
         Option("spacing_factor", 3.0, "with cell_size = auto: cell size as a multiple of the median spacing",
                lambda v, *, name: number(v, name=name, min=0.5, max=20)),
@@ -361,6 +383,10 @@ class Project(Stage):
             return normal_frame(scan.points, frame_opt)
         if frame_opt in ("x", "y", "z"):
             return axis_frame(scan.points, frame_opt)
+        if frame_opt == "auto" and not scan.is_mesh and _raster(scan.points[:, :2]) is not None:
+            # a raster handed over as points (a DEM's nodes, a range image's pixels) is a height field over its
+            # own grid: a fitted plane would tilt the grid, and the fill could no longer work on it
+            return axis_frame(scan.points, "z")
         try:
             return fit_plane_frame(scan.points)
         except ValueError as err:
@@ -374,16 +400,21 @@ class Project(Stage):
             frame = self.global_frame(scan)
         local = frame.to_local(points)
         spacing = median_spacing(local[:, :2])
+        lattice = None
         if self["cell_size"] == "auto":
             if not spacing > 0:
                 raise self.error(f"{scan.label}: all points project to the same spot; cannot choose a cell size")
-            # a mesh's faces cover its cells: cells need not hold several vertices there
-            cell_size = self["local_spacing_factor" if local_frame and scan.is_mesh else "spacing_factor"] * spacing
+            lattice = None if scan.is_mesh else _raster(local[:, :2])
+            if lattice is not None:  # a raster is filled on its own grid: one node a cell, at its centre
+                cell_size = lattice[0]
+            else:  # a mesh's faces cover its cells: cells need not hold several vertices there
+                cell_size = self["local_spacing_factor" if local_frame and scan.is_mesh else "spacing_factor"] * spacing
         else:
             cell_size = self["cell_size"]
         try:
-            grid_origin, height, count, point_cell = bin_heights(local, cell_size=cell_size,
-                                                                 aggregate=self["aggregate"])
+            grid_origin, height, count, point_cell = bin_heights(
+                local, cell_size=cell_size, aggregate=self["aggregate"],
+                grid_origin=None if lattice is None else _centred_origin(local[:, :2], lattice))
         except ValueError as err:
             raise self.error(f"{scan.label}: {err}") from None
         covered = None
@@ -392,4 +423,5 @@ class Project(Stage):
                                     shape=height.shape)
         return HeightField(frame=frame, grid_origin=grid_origin, cell_size=float(cell_size), height=height,
                            count=count, point_cell=point_cell, aggregate=self["aggregate"],
-                           folded_fraction=folded_fraction(local), spacing=float(spacing), covered=covered)
+                           folded_fraction=folded_fraction(local), spacing=float(spacing), covered=covered,
+                           gridded=lattice is not None)

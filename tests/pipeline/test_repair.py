@@ -7,6 +7,7 @@ import pytest
 
 from pipeline import repair
 from stages.stitch import boundary_loops, edge_manifold, triangulate_cloud
+from stages.types import Scan
 from tests.conftest import SAMPLES, dome, make_scan, sha256
 
 
@@ -210,3 +211,31 @@ def test_georeferenced_scan_fills_like_the_unshifted_one():
     zb = b.scan.points[b.scan.synthetic == 1] - [6.5e5, 4.2e6, 300.0]
     assert len(za) == len(zb)
     assert np.allclose(za, zb, atol=1e-6)
+
+
+def test_a_raster_given_as_points_is_filled_on_its_own_grid():
+    # matplotlib's Jacksboro DEM (real, 344 x 403 nodes) handed over as georeferenced points on its nodes, 500 m
+    # apart, with a hole of 7 x 5 nodes: frame z, cells of one node, new points on the missing nodes
+    import matplotlib.cbook as cbook
+    from scipy.interpolate import RegularGridInterpolator
+
+    z = cbook.get_sample_data("jacksboro_fault_dem.npz")["elevation"].astype(float)
+    ny, nx = z.shape
+    x, y = np.meshgrid(np.arange(nx) * 500.0 + 4.1e5, np.arange(ny) * 500.0 + 3.9e6)
+    hole = (np.abs(np.arange(nx)[None, :] - 150) <= 3) & (np.abs(np.arange(ny)[:, None] - 170) <= 2)
+    pts = np.c_[x[~hole], y[~hole], z[~hole]]
+    res = repair(Scan(points=pts), method="fill.biharmonic")
+    assert res.report["frame"]["normal"] == [0.0, 0.0, 1.0] and res.report["frame"]["cell_size"] == 500.0
+    assert [(h["status"], h["cells"]) for h in res.report["holes"]] == [("filled", 35)]
+    new = res.scan.points[len(pts):]
+    missing = np.c_[x[hole], y[hole]]
+    assert len(new) == 35 and np.array_equal(np.sort(new[:, :2], axis=0), np.sort(missing, axis=0))
+    truth = RegularGridInterpolator((y[:, 0], x[0]), z)(new[:, [1, 0]])
+    rmse = float(np.sqrt(np.mean((new[:, 2] - truth) ** 2)))
+    # measured 6.7 m; the same hole at three nodes a cell (the old cell rule) 19.5 m, GDAL fill-nodata 13.5 m,
+    # the ring's plane 32.5 m (the hole spans 215 m)
+    assert rmse < 10.0
+    # a cloud only quantised on a lattice (LAS integers) is no raster: its cells stay spacing_factor spacings
+    q = np.random.default_rng(0).uniform(0, 50, size=(20_000, 2)).round(3)
+    cloud = repair(Scan(points=np.c_[q, np.sin(q[:, 0] / 9)]), method="fill.biharmonic")
+    assert cloud.report["frame"]["cell_size"] > 3 * 0.001
