@@ -15,8 +15,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from stages.project.local_frames import (edge_graph, local_frame, mesh_hole_loops, pca_normals, sheet_graph,
-                                         surface_neighbourhood, weld)
+from stages.project.local_frames import (edge_graph, face_normals, local_frame, mesh_hole_loops, pca_normals,
+                                         sheet_graph, surface_neighbourhood, weld)
 from stages.project.stage import frame_from_normal
 from stages.types import HeightField, Hole, Scan
 
@@ -258,8 +258,7 @@ def find_cloud_sites(scan: Scan, project, detect) -> tuple[list[Site], int]:
 
 def _mean_rim_tilt(points, faces, rim, normal):
     """Area-weighted mean angle (degrees) between the frame's normal and the faces on the rim."""
-    t = points[faces[np.isin(faces, rim).any(axis=1)]]
-    fn = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    fn = face_normals(points, faces[np.isin(faces, rim).any(axis=1)])
     area = np.linalg.norm(fn, axis=1)
     cos = np.clip(fn @ normal / np.maximum(area, 1e-300), -1.0, 1.0)
     return float(np.degrees(np.sum(area * np.arccos(cos)) / max(area.sum(), 1e-300)))

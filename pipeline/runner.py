@@ -205,18 +205,22 @@ def repair(scan_or_path, config=None, *, method=None, settings=None, outdir=None
             entry.update(method=None, status="skipped", reason=hole.skip_reason, params={}, target={}, achieved={},
                          seconds=0.0, points_added=0)
         else:
-            note = stitched.per_hole.get(hole.id, {})
-            reason, status = p.reason, p.status
-            if note.get("note") and status != "failed":
-                reason = f"{reason}; {note['note']}" if reason else note["note"]
-                if not note.get("points_added"):
-                    status = "skipped"  # filled, but nothing of it could join the output (e.g. no mesh rim)
-            entry.update(method=p.method, status=status, reason=reason, params=_plain(p.params),
-                         target=_plain(p.target), achieved=_plain(p.achieved), seconds=p.seconds,
-                         points_added=note.get("points_added", 0))
+            entry.update(_patch_entry(p, stitched.per_hole.get(hole.id, {})))
         hole_reports.append(entry)
     report = _report(found, pipe, stitched, timings, hole_reports)
     return _finish(found, pipe, stitched, patches, report, timings, t_all, outdir, stem, say)
+
+
+def _patch_entry(patch, note) -> dict:
+    """A filled hole's report fields: the patch's, with the stitch's note (``note``: its ``per_hole`` entry)."""
+    reason, status = patch.reason, patch.status
+    if note.get("note") and status != "failed":
+        reason = f"{reason}; {note['note']}" if reason else note["note"]
+        if not note.get("points_added") and "faces_added" not in note:
+            status = "skipped"  # filled, but nothing of it could join the output (e.g. no mesh rim)
+    return dict(method=patch.method, status=status, reason=reason, params=_plain(patch.params),
+                target=_plain(patch.target), achieved=_plain(patch.achieved), seconds=patch.seconds,
+                points_added=note.get("points_added", 0))
 
 
 def _report(found, pipe, stitched, timings, hole_reports) -> dict:
@@ -292,14 +296,7 @@ def _repair_local(found, pipe, say, timings, t_all, outdir, stem) -> RepairResul
             entry.update(method="stitch (rim only)" if closed else None, status="filled" if closed else "skipped",
                          reason=note.get("note"), params={}, target={}, achieved={}, seconds=0.0, points_added=0)
         else:
-            reason, status = p.reason, p.status
-            if note.get("note") and status != "failed":
-                reason = f"{reason}; {note['note']}" if reason else note["note"]
-                if "faces_added" not in note:
-                    status = "skipped"  # filled, but the patch could not join the mesh
-            entry.update(method=p.method, status=status, reason=reason, params=_plain(p.params),
-                         target=_plain(p.target), achieved=_plain(p.achieved), seconds=p.seconds,
-                         points_added=added)
+            entry.update(_patch_entry(p, note))
         hole_reports.append(entry)
     report = _report(found, pipe, stitched, timings, hole_reports)
     return _finish(found, pipe, stitched, patches, report, timings, t_all, outdir, stem, say)

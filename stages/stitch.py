@@ -15,8 +15,8 @@ from .fill.contract import hole_region
 from .types import HeightField, Hole, Patch, Scan
 from .validate import boolean, integer, number
 
-__all__ = ["Stitch", "Stitched", "boundary_edges", "boundary_loops", "edge_manifold", "triangulate_cloud", "close_loop",
-           "hole_samples"]
+__all__ = ["Stitch", "Stitched", "boundary_edges", "boundary_loops", "chain_loops", "edge_manifold",
+           "triangulate_cloud", "close_loop", "hole_samples", "patch_intersects", "poisson_mesh"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,31 +66,54 @@ def edge_manifold(faces):
     return bool(counts.max(initial=0) <= 2)
 
 
-def boundary_loops(faces):
-    """Closed loops of boundary edges, each a vertex array in the direction the faces run. Where a vertex has
-    several outgoing boundary edges (a pinch), loops are split there."""
-    edges = boundary_edges(faces)
-    nxt = {}
-    for a, b in edges:
-        nxt.setdefault(int(a), []).append(int(b))
+def chain_loops(edges, *, split_pinches=True):
+    """Chain directed boundary edges (E, 2) into loops, each a vertex array in the direction the edges run.
+
+    Where a vertex has several outgoing edges (a pinch, a figure 8) the walk goes on along the last one listed;
+    with ``split_pinches`` a walk that comes back to a vertex it has passed closes the sub-loop from there and goes
+    on, so that no loop holds a vertex twice.
+
+    Returns
+    -------
+    list of (vertices (M,) int64, closed bool)
+        ``closed`` is False for a chain of edges that does not come back to its start (faces flipped or
+        non-manifold at the rim).
+    """
+    outgoing: dict[int, list[int]] = {}
+    for a, b in edges.tolist():
+        outgoing.setdefault(a, []).append(b)
     loops = []
-    while nxt:
-        start = next(iter(nxt))
+    while outgoing:
+        start = next(iter(outgoing))
         loop = [start]
         cur = start
+        closed = False
         while True:
-            outs = nxt.get(cur)
+            outs = outgoing.get(cur)
             if not outs:
                 break
             b = outs.pop()
             if not outs:
-                del nxt[cur]
+                del outgoing[cur]
             if b == start:
+                closed = True
                 break
+            if split_pinches and b in loop:  # a pinch: close the sub-loop from b's first visit, go on from b
+                at = loop.index(b)
+                loops.append((np.array(loop[at:], dtype=np.int64), True))
+                del loop[at + 1:]
+                cur = b
+                continue
             loop.append(b)
             cur = b
-        loops.append(np.array(loop))
+        loops.append((np.array(loop, dtype=np.int64), closed))
     return loops
+
+
+def boundary_loops(faces):
+    """Loops of boundary edges, each a vertex array in the direction the faces run (:func:`chain_loops`, a pinch
+    left in its loop)."""
+    return [loop for loop, _ in chain_loops(boundary_edges(faces), split_pinches=False)]
 
 
 def _triangle_quality(xy, tri, *, chunk=1 << 19):
@@ -246,9 +269,7 @@ class Stitch(Stage):
         else:
             colors, intensity = scan.colors, scan.intensity
         if scan.normals is not None:
-            n_local = np.c_[-grads, np.ones(len(grads))]
-            n_local /= np.linalg.norm(n_local, axis=1, keepdims=True)
-            n_scan = n_local @ field.frame.rotation
+            n_scan = _graph_normals(grads, field.frame)
             # keep the scan's own orientation convention (normals toward the scanner or away)
             if np.median(scan.normals @ field.frame.normal) < 0:
                 n_scan = -n_scan
@@ -440,6 +461,26 @@ def close_loop(rim_xy, inner_xy):
     return tri
 
 
+def _edge_length(loop):
+    """Median edge length of a closed loop of points (M, 3)."""
+    return float(np.median(np.linalg.norm(loop - np.roll(loop, 1, axis=0), axis=1)))
+
+
+def _graph_normals(gradient, frame):
+    """Unit normals (K, 3), in scan coordinates, of the graph z(x, y) of a frame with the given gradients (K, 2)."""
+    n = np.c_[-gradient, np.ones(len(gradient))]
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    return n @ frame.rotation
+
+
+def _as_scan_normals(scan, rim, normals, facing):
+    """New points' normals (K, 3), which face the way of ``facing`` (3,), turned to the scan's own convention at
+    the rim (normals toward the scanner or away)."""
+    if scan.normals is not None and np.sum(scan.normals[rim] @ facing) < 0:
+        return -normals
+    return normals
+
+
 def _vertex_normals(points, faces):
     """Unit area-weighted vertex normals (N, 3) of a triangle mesh."""
     t = points[faces]
@@ -535,11 +576,11 @@ def _stitch_sites(stitch, scan: Scan, sites, patches) -> Stitched:
     new_pts, new_normals, new_values, per_hole = [], [], [], {}
     values = [a.reshape(n_in, -1) for a in (scan.colors, scan.intensity) if a is not None]
     offset = n_in
-    tree = None
-    original = None
+    tree = original = None
     if sites:
         from .project.local_frames import weld
 
+        tree = cKDTree(scan.points)
         # welded, so that the faces across a UV seam count as sharing the rim's vertices
         original = _FaceIndex(scan.points, weld(scan.points)[faces[0]])
     for site in sites:
@@ -547,13 +588,12 @@ def _stitch_sites(stitch, scan: Scan, sites, patches) -> Stitched:
             from .fill.fair import fair_loop
 
             rim_scan = scan.points[site.rim]
-            edge = float(np.median(np.linalg.norm(rim_scan - np.roll(rim_scan, 1, axis=0), axis=1)))
+            edge = _edge_length(rim_scan)
             try:
                 inner, tri = fair_loop(scan.points, site.fair_faces, site.rim, edge=edge)
             except (ValueError, RuntimeError) as err:
                 per_hole[site.id] = {"points_added": 0, "note": f"3D fairing failed ({err}); left open"}
                 continue
-            tree = tree or cKDTree(scan.points)
             why = _clashes(tree, original, scan.points, inner, tri, site, edge)
             if why:
                 per_hole[site.id] = {"points_added": 0, "note": f"its 3D fairing would {why}; left open"}
@@ -562,10 +602,8 @@ def _stitch_sites(stitch, scan: Scan, sites, patches) -> Stitched:
             faces.append(ids[tri])
             new_pts.append(inner)
             n_fair = _vertex_normals(np.r_[rim_scan, inner], tri)[len(rim_scan):]
-            if scan.normals is not None and len(n_fair) and \
-                    np.sum(scan.normals[site.rim] @ n_fair.mean(axis=0)) < 0:
-                n_fair = -n_fair  # the scan's own convention (normals toward the scanner or away)
-            new_normals.append(n_fair)
+            facing = n_fair.mean(axis=0) if len(n_fair) else np.zeros(3)
+            new_normals.append(_as_scan_normals(scan, site.rim, n_fair, facing))
             if values:
                 near = site.rim[cKDTree(rim_scan).query(inner)[1]] if len(inner) else np.zeros(0, dtype=np.int64)
                 new_values.append(np.hstack([v[near] for v in values]))
@@ -583,7 +621,7 @@ def _stitch_sites(stitch, scan: Scan, sites, patches) -> Stitched:
         frame = site.field.frame
         rim_scan = scan.points[site.rim]
         rim_xy = frame.to_local(rim_scan)[:, :2]
-        edge = float(np.median(np.linalg.norm(rim_scan - np.roll(rim_scan, 1, axis=0), axis=1)))
+        edge = _edge_length(rim_scan)
         xy = np.zeros((0, 2))
         z = np.zeros(0)
         g = np.zeros((0, 2))
@@ -616,7 +654,6 @@ def _stitch_sites(stitch, scan: Scan, sites, patches) -> Stitched:
             tri = tri[:, [0, 2, 1]]
         local = np.c_[xy, z]
         patch_pts = frame.to_scan(local)
-        tree = tree or cKDTree(scan.points)
         why = _clashes(tree, original, scan.points, patch_pts, tri, site, edge)
         if why:
             per_hole[site.id] = {"points_added": 0, "note": f"the patch would {why}; left open"}
@@ -624,12 +661,7 @@ def _stitch_sites(stitch, scan: Scan, sites, patches) -> Stitched:
         ids = np.r_[site.rim_faces, offset + np.arange(len(xy))]
         faces.append(ids[tri])
         new_pts.append(patch_pts)
-        n_local = np.c_[-g, np.ones(len(g))]
-        n_local /= np.linalg.norm(n_local, axis=1, keepdims=True)
-        n_scan = n_local @ frame.rotation
-        if scan.normals is not None and np.sum(scan.normals[site.rim] @ frame.normal) < 0:
-            n_scan = -n_scan  # the scan's own convention (normals toward the scanner or away)
-        new_normals.append(n_scan)
+        new_normals.append(_as_scan_normals(scan, site.rim, _graph_normals(g, frame), frame.normal))
         if values and len(xy):
             sub_values = np.hstack([v[site.indices] for v in values])
             new_values.append(Stitch._ring_attributes(site.scan, site.field, [site.hole], local,
@@ -682,12 +714,7 @@ def _stitch_cloud_sites(stitch, scan: Scan, sites, patches) -> Stitched:
         xy, z, g = xy[ok], z[ok], g[ok]
         local = np.c_[xy, z]
         new_pts.append(field.frame.to_scan(local))
-        n_local = np.c_[-g, np.ones(len(g))]
-        n_local /= np.linalg.norm(n_local, axis=1, keepdims=True)
-        n_scan = n_local @ field.frame.rotation
-        if scan.normals is not None and np.sum(scan.normals[site.rim] @ field.frame.normal) < 0:
-            n_scan = -n_scan
-        new_normals.append(n_scan)
+        new_normals.append(_as_scan_normals(scan, site.rim, _graph_normals(g, field.frame), field.frame.normal))
         if values:
             sub_values = np.hstack([v[site.indices] for v in values])
             new_values.append(Stitch._ring_attributes(site.scan, field, [hole], local, np.full(len(xy), hole.id),

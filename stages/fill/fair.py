@@ -121,7 +121,7 @@ def fair_loop(points, faces, rim, *, edge):
     k = len(res["vertices"]) - m
     # the mesh to fair over: the patch (rim = 0..m-1, inner = m..m+k-1) and the original faces around the rim
     ring_ids = np.setdiff1d(np.unique(faces), rim)
-    local = np.full(int(max(points.shape[0], 1)), -1, dtype=np.int64)
+    local = np.full(len(points), -1, dtype=np.int64)
     local[rim] = np.arange(m)
     local[ring_ids] = m + k + np.arange(len(ring_ids))
     ring_faces = local[faces]

@@ -19,11 +19,11 @@ from scipy import sparse
 from scipy.sparse import csgraph
 from scipy.spatial import cKDTree
 
-from stages.stitch import _segment_distance, boundary_edges
+from stages.stitch import _segment_distance, boundary_edges, chain_loops
 
 from .stage import frame_from_normal
 
-__all__ = ["MeshLoop", "weld", "mesh_hole_loops", "surface_neighbourhood", "local_frame", "edge_graph", "knn_graph",
+__all__ = ["MeshLoop", "weld", "mesh_hole_loops", "surface_neighbourhood", "local_frame", "edge_graph",
            "pca_normals", "sheet_graph", "face_normals", "simple_polygon"]
 
 
@@ -85,51 +85,10 @@ class MeshLoop:
 _ENCLOSE_SAMPLE = 50_000
 
 
-def _chain_loops(edges):
-    """Split directed boundary edges (E, 2) into loops; returns [(vertices (M,), closed)]. Where a vertex has
-    several outgoing edges (a pinch, a figure-8) the walk takes the edge that turns first, so each sub-loop
-    closes on its own; an edge chain that does not close is returned with closed=False."""
-    outgoing: dict[int, list[int]] = {}
-    for a, b in edges.tolist():
-        outgoing.setdefault(a, []).append(b)
-    loops = []
-    while outgoing:
-        start = next(iter(outgoing))
-        loop = [start]
-        cur = start
-        closed = False
-        while True:
-            outs = outgoing.get(cur)
-            if not outs:
-                break
-            b = outs.pop()
-            if not outs:
-                del outgoing[cur]
-            if b == start:
-                closed = True
-                break
-            if b in loop:  # a pinch: close the sub-loop from b's first visit, carry on from b
-                at = loop.index(b)
-                loops.append((np.array(loop[at:], dtype=np.int64), True))
-                del loop[at + 1:]
-                cur = b
-                continue
-            loop.append(b)
-            cur = b
-        loops.append((np.array(loop, dtype=np.int64), closed))
-    return loops
-
-
 def _best_plane_normal(p):
     """Normal (3,) of the least-squares plane through points (K, 3)."""
     q = p - p.mean(axis=0)
     return np.linalg.svd(q.T @ q)[2][2]
-
-
-def _signed_area(xy):
-    """Signed area of a closed polygon (M, 2), counter-clockwise > 0."""
-    x, y = xy[:, 0], xy[:, 1]
-    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
 def mesh_hole_loops(points, faces, *, borders="auto", until_border=False):
@@ -161,7 +120,7 @@ def mesh_hole_loops(points, faces, *, borders="auto", until_border=False):
     faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 2] != faces[:, 0])]
     if not len(faces):
         return []
-    chains = [(v, c) for v, c in _chain_loops(boundary_edges(faces)) if len(v) >= 3 or not c]
+    chains = [(v, c) for v, c in chain_loops(boundary_edges(faces)) if len(v) >= 3 or not c]
     if not chains:
         return []
     chains.sort(key=lambda vc: -len(vc[0]))
@@ -208,23 +167,13 @@ def edge_graph(points, faces):
     return sparse.coo_matrix((np.r_[w, w], (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n)).tocsr()
 
 
-def knn_graph(points, *, k=12):
-    """Symmetric sparse (N, N) graph joining each point to its ``k`` nearest neighbours, weighted by distance."""
-    d, j = cKDTree(points).query(points, k=k + 1)
-    i = np.repeat(np.arange(len(points)), k)
-    d, j = d[:, 1:].ravel(), j[:, 1:].ravel()
-    ok = np.isfinite(d)
-    i, j, d = i[ok], j[ok], np.maximum(d[ok], 1e-300)  # a duplicate point keeps its edge
-    return _min_duplicates(len(points), np.r_[i, j], np.r_[j, i], np.r_[d, d])
-
-
 def surface_neighbourhood(graph, seeds, radius, *, candidates=None):
     """Vertices within ``radius`` of the seeds, measured along the surface.
 
     Parameters
     ----------
     graph : sparse matrix, shape (N, N)
-        Edge lengths (:func:`edge_graph` for a mesh, :func:`knn_graph` for a cloud), CSR.
+        Edge lengths (:func:`edge_graph` for a mesh, :func:`sheet_graph` for a cloud), CSR.
     seeds : ndarray, shape (S,), int64
     radius : float
     candidates : ndarray, shape (C,), int64, sorted, optional

@@ -174,7 +174,7 @@ def test_bad_rims_are_skipped_with_a_reason_and_the_mesh_stays_sound():
     g = np.r_[g, g[j:j + 1, [0, 2, 1]]]
     r = repair(Scan(points=v, faces=g), method="fill.biharmonic")
     reasons = [h["reason"] for h in r.report["holes"] if h["status"] == "skipped"]
-    assert any("do not close into a loop" in (why or "") for why in reasons)
+    assert "its boundary edges do not close into a loop (faces flipped or non-manifold at the rim)" in reasons
     assert np.array_equal(r.scan.faces[:len(g)], g)
     new_faces = r.scan.faces[len(g):]
     assert edge_manifold(np.r_[f, new_faces])  # what was added is sound where the input was

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from sample_scans import objects
-from stages.project.local_frames import (_chain_loops, edge_graph, knn_graph, local_frame, mesh_hole_loops,
-                                         simple_polygon, surface_neighbourhood, weld)
-from stages.stitch import boundary_edges
+from stages.project.local_frames import (edge_graph, local_frame, mesh_hole_loops, sheet_graph, simple_polygon,
+                                         surface_neighbourhood, weld)
+from stages.stitch import boundary_edges, chain_loops
 
 
 def grid_mesh(n=20, *, z=lambda x, y: 0.0 * x):
@@ -69,7 +69,7 @@ def test_a_pinched_loop_splits_into_two_closed_loops():
     drop = np.zeros(len(f), dtype=bool)
     for i, j in ((2, 2), (3, 3)):
         drop[i * n + j] = drop[n * n + i * n + j] = True
-    loops = _chain_loops(boundary_edges(f[~drop]))
+    loops = chain_loops(boundary_edges(f[~drop]))
     inner = [(verts, closed) for verts, closed in loops if len(verts) < 4 * n]
     assert len(inner) == 2 and all(closed for _, closed in inner)
     assert sorted(len(verts) for verts, _ in inner) == [4, 4]
@@ -96,8 +96,12 @@ def test_the_neighbourhood_grows_along_the_surface_not_across_a_thin_part():
     idx, d = surface_neighbourhood(edge_graph(pts, faces), np.array([210]), 0.3)
     assert idx.max() < len(v) and len(idx) > 40
     assert np.all(d <= 0.3 + 1e-12)
-    # a k-NN graph of the same points joins the sheets (that is why meshes use their edges)
-    idx_knn, _ = surface_neighbourhood(knn_graph(pts, k=12), np.array([210]), 0.3)
+    # a cloud's graph keeps to its sheet too: its edges leave out chords along the normals; a plain k-NN graph (no
+    # such limit) joins the sheets
+    normals = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+    idx_sheet, _ = surface_neighbourhood(sheet_graph(pts, normals), np.array([210]), 0.3)
+    assert idx_sheet.max() < len(v) and len(idx_sheet) > 40
+    idx_knn, _ = surface_neighbourhood(sheet_graph(pts, normals, max_slope=np.inf), np.array([210]), 0.3)
     assert idx_knn.max() >= len(v)
 
 
