@@ -114,9 +114,10 @@ def synthetic_case(name, f, holes, *, n=200, noise_rel=0.002, seed=0, note=""):
     return Case(name, "synthetic", np.c_[x, y, z], f, holes, note=note or f"n = {n}², σ = {sigma:.2g}")
 
 
-def raster_case(name, kind, raster, dx, dy, holes, *, noise, seed=0, step=1, note=""):
-    """A raster as a scan: pixel centres jittered by ±0.3 px, heights bilinear in the raster plus noise; the
-    bilinear raster is the truth (NaN/inf pixels are no data)."""
+def raster_case(name, kind, raster, dx, dy, holes, *, noise, seed=0, step=1, exact=False, note=""):
+    """A raster as a scan: pixel centres jittered by ±0.3 px (``exact``: on the pixel centres, as a DEM handed
+    over as points), heights bilinear in the raster plus noise; the bilinear raster is the truth (NaN/inf pixels
+    are no data)."""
     from scipy.interpolate import RegularGridInterpolator
 
     r = np.asarray(raster, dtype=float)[::step, ::step]
@@ -129,7 +130,7 @@ def raster_case(name, kind, raster, dx, dy, holes, *, noise, seed=0, step=1, not
     def truth(x, y):
         return interp(np.c_[np.asarray(y).ravel(), np.asarray(x).ravel()]).reshape(np.shape(x))
 
-    x, y = _grid_points(nx, ny, dx, dy, seed=seed)
+    x, y = _grid_points(nx, ny, dx, dy, seed=seed, jitter=0.0 if exact else 0.3)
     x = np.clip(x, 0, (nx - 1) * dx)
     y = np.clip(y, 0, (ny - 1) * dy)
     z = truth(x, y)
@@ -198,6 +199,12 @@ def build_cases(quick=False):
         ("L-shaped", ("L", .6, .62, .2, .2, .06)),
         ("next to border", ("disc", .04, .3, .025)),
     ], noise=0.5, step=1))
+    # the same DEM handed over as points on its nodes (issue 14): filled on its own grid, a cell a node
+    cases.append(raster_case("jacksboro_grid", "dem", dem["elevation"], 90.0, 90.0, [
+        ("disc r .035", ("disc", .3, .6, .035)),
+        ("ellipse .05×.02 @40°", ("ellipse", .65, .35, .05, .02, 40)),
+        ("small disc r .01", ("disc", .6, .62, .01)),
+    ], noise=0.0, exact=True, note="403×344 nodes as exact points (a cell a node), no noise"))
     tb = cbook.get_sample_data("topobathy.npz")
     cases.append(raster_case("topobathy", "dem", tb["topo"], 2400.0, 3700.0, [
         ("large disc r .22 (≥10 %)", ("disc", .45, .5, .22)),
@@ -335,6 +342,8 @@ def match_holes(case, scan, field, holes):
     ny, nx = field.shape
     labels = np.zeros((ny, nx), dtype=np.int64)
     for k, h in enumerate(holes):
+        if h.field is not None:  # smaller than a cell, in a finer grid: no case cuts such holes
+            continue
         rows, cols = h.window
         sub = labels[rows, cols]
         sub[h.mask] = k + 1
@@ -672,6 +681,10 @@ def method_table():
                                                            timeout=PS_AREA_TIMEOUT)
         m["fill.powell_sabin area=true"] = scanmend_method("fill.powell_sabin", truth_option="area",
                                                            timeout=PS_AREA_TIMEOUT)
+    # the rough-terrain and plateau-and-edge fills (issue 15), where registered
+    for extra in ("fill.kriging", "fill.plateau"):
+        if extra in STAGES:
+            m[extra] = scanmend_method(extra)
     m["fill.auto"] = scanmend_method("fill.auto")
     m["skimage inpaint_biharmonic"] = peer_skimage
     m["gdal fillnodata"] = peer_gdal

@@ -154,7 +154,8 @@ def inspect_cmd(scan, config, as_json, png):
     if d.get("gaps") == "sampling":  # the cell rule has no parameter but the cell size, shown above
         click.echo(f"  detection: local spacing {d['local_spacing_median']:.4g} (median), threshold "
                    f"{d['threshold_median']:.4g} from the scan, {d['false_rate']:g} false holes per point"
-                   + (f", {d['below_cell']} hole(s) smaller than a cell not filled" if d["below_cell"] else ""))
+                   + (f", {d['below_cell']} hole(s) smaller than a cell cut in cells of {d['fine_cell']:.4g}"
+                      if d["below_cell"] else ""))
     if rows:
         click.echo(f"{'id':>4} {'cells':>7} {'area':>11}  {'centroid (x, y, z)':<38} bbox min .. max")
         for r in rows:

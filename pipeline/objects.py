@@ -186,7 +186,7 @@ def find_sites(scan: Scan, project, detect) -> tuple[list[Site], int]:
                           source=scan.source, format=scan.format)
         field = project.run(local_scan, frame=frame)
         holes, _ = detect.detect(local_scan, field)
-        hole = _hole_inside(holes, field, frame.to_local(rim_pts)[:, :2])
+        hole = _hole_inside([h for h in holes if h.field is None], field, frame.to_local(rim_pts)[:, :2])
         rim_ids = rim_original(rim)
         if hole is not None and hole.skip_reason is not None and hole.skip_reason.startswith("not 2.5D"):
             # the ring folds at the height field's resolution (a steep, tight part): no height-field fill there
@@ -243,8 +243,8 @@ def find_cloud_sites(scan: Scan, project, detect) -> tuple[list[Site], int]:
                           source=scan.source, format=scan.format)
         field = project.run(local_scan, frame=frame)
         found, _ = detect.detect(local_scan, field)
-        # the hole whose centroid is nearest the rim's centre, within its radius
-        near = [(float(np.hypot(*h.centroid)), h) for h in found]
+        # the hole whose centroid is nearest the rim's centre, within its radius (in the site's own grid)
+        near = [(float(np.hypot(*h.centroid)), h) for h in found if h.field is None]
         near = [dh for dh in near if dh[0] <= rim.radius]
         if not near:
             sites.append(Site(**base, scan=None, field=None, hole=None,

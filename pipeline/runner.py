@@ -190,7 +190,8 @@ def repair(scan_or_path, config=None, *, method=None, settings=None, outdir=None
         return _repair_local(found, pipe, say, timings, t_all, outdir, stem)
     to_fill = [h for h in holes if h.skip_reason is None]
     t = time.perf_counter()
-    patches = fill_holes(fill, [(scan, field, hole) for hole in to_fill], workers=fill["workers"], progress=say)
+    patches = fill_holes(fill, [(scan, hole.own_field(field), hole) for hole in to_fill], workers=fill["workers"],
+                         progress=say)
     timings["fill"] = time.perf_counter() - t
     say("stitching")
     t = time.perf_counter()
@@ -199,7 +200,7 @@ def repair(scan_or_path, config=None, *, method=None, settings=None, outdir=None
     by_id = {p.hole_id: p for p in patches}
     hole_reports = []
     for hole in holes:
-        entry = hole_summary(hole, field, scan)
+        entry = hole_summary(hole, hole.own_field(field), scan)
         p = by_id.get(hole.id)
         if p is None:
             entry.update(method=None, status="skipped", reason=hole.skip_reason, params={}, target={}, achieved={},

@@ -219,12 +219,13 @@ class Stitch(Stage):
             if patch.surface is None or patch.status == "failed":
                 per_hole[hole.id] = {"points_added": 0, "note": "not filled"}
                 continue
-            region = hole_region(field, hole)  # only cells that were empty get points
+            grid = hole.own_field(field)  # a hole smaller than a cell of the scan's grid has a finer one
+            region = hole_region(grid, hole)  # only cells that were empty get points
             ring = field.frame.to_local(scan.points[hole.ring_indices])
-            density = len(ring) / max(float(hole.ring_mask.sum()) * field.cell_size**2, 1e-300)
+            density = len(ring) / max(float(hole.ring_mask.sum()) * grid.cell_size**2, 1e-300)
             spacing = 1.0 / np.sqrt(density)
             # a raster's new points are its missing nodes; a cloud's come at its own density, jittered
-            xy = region.cell_centers if field.gridded else hole_samples(region, spacing, seed=self["seed"] + hole.id)
+            xy = region.cell_centers if grid.gridded else hole_samples(region, spacing, seed=self["seed"] + hole.id)
             if not len(xy):
                 xy = region.cell_centers
             z = np.asarray(patch.surface(xy), dtype=float)
@@ -305,13 +306,14 @@ class Stitch(Stage):
         from skimage.restoration import inpaint_biharmonic
 
         out = np.zeros((len(new_local), values.shape[1]))
-        h = field.cell_size
         for hole in holes:
             sel = np.flatnonzero(new_hole == hole.id)
             if not len(sel):
                 continue
+            grid = hole.own_field(field)
+            h = grid.cell_size
             ny, nx = hole.mask.shape
-            origin = hole.window_origin(field)
+            origin = hole.window_origin(grid)
             ring_xy = field.frame.to_local(scan.points[hole.ring_indices])[:, :2]
             ix = np.clip(((ring_xy[:, 0] - origin[0]) / h).astype(np.int64), 0, nx - 1)
             iy = np.clip(((ring_xy[:, 1] - origin[1]) / h).astype(np.int64), 0, ny - 1)

@@ -153,6 +153,9 @@ class HeightField:
     gridded : bool
         The scan is a raster's nodes and the grid is its own: one node a cell, at the cell's centre (new points
         go on the missing nodes).
+    local_xy : ndarray, shape (N, 2), float64, or None
+        The scan's points in the frame's local xy (``frame.to_local(points)[:, :2]``), kept by the projection
+        that binned them so that detection does not change their frame again; None when not kept.
     """
 
     frame: Frame
@@ -166,9 +169,10 @@ class HeightField:
     spacing: float = 0.0
     covered: np.ndarray | None = None
     gridded: bool = False
+    local_xy: np.ndarray | None = None
 
     def __post_init__(self):
-        for name in ("grid_origin", "height", "count", "point_cell", "covered"):
+        for name in ("grid_origin", "height", "count", "point_cell", "covered", "local_xy"):
             object.__setattr__(self, name, _readonly(getattr(self, name)))
 
     @property
@@ -214,6 +218,10 @@ class Hole:
         Indices into ``scan.points`` of the points in the ring cells.
     skip_reason : str or None
         Why the hole will not be filled (e.g. larger than ``max_area``); None for a hole to fill.
+    field : HeightField or None
+        The height field the hole is cut in when it is not the scan's: a hole the sampling finds that holds no
+        empty cell of the scan's grid is cut in a grid of finer cells, in the same frame (``window``, ``mask``
+        and ``cells`` are of that grid). None: the scan's height field. :meth:`own_field` picks.
     """
 
     id: int
@@ -226,6 +234,11 @@ class Hole:
     bbox: np.ndarray
     ring_indices: np.ndarray
     skip_reason: str | None = None
+    field: HeightField | None = None
+
+    def own_field(self, field: HeightField) -> HeightField:
+        """The height field the hole is cut in: its own finer one, or ``field`` (the scan's)."""
+        return field if self.field is None else self.field
 
     def __post_init__(self):
         for name in ("mask", "ring_mask", "centroid", "bbox", "ring_indices"):

@@ -18,10 +18,11 @@ centred at x), on a fine grid, relative to what the *local* sampling leaves empt
 
 1. Grid and D. Cell = 0.9 x the local spacing of the densest 10 % of the points (0.55 x for regular sampling:
    nearest-neighbour distance CV < 0.35, i.e. grids, jittered grids, scanlines; exactly gridded input uses its
-   pitch, see below). Each occupied cell keeps one of its points; ``ndimage.distance_transform_edt`` (indices
-   only) gives every cell its nearest occupied cell and D is the distance from the cell centre to that cell's
-   point. This over-estimates the exact distance by at most sqrt(2) cells; every decision that matters is
-   re-measured exactly (k-d tree of the nearby points).
+   pitch, see below). Each occupied cell keeps one of its points; every cell takes its nearest occupied cell
+   (``ndimage.distance_transform_edt``'s feature transform, ties included; computed by a ring search where the
+   nearest is within 5 cells, the transform itself on windows elsewhere) and D is the distance from the cell
+   centre to that cell's point. This over-estimates the exact distance by at most sqrt(2) cells; every decision
+   that matters is re-measured exactly (k-d tree of the nearby points).
 2. Local statistics per tile (~1024 points; 16 sub-tiles each), area-based so they do not depend on the grid
    resolution: the footprint is the cells inside the points' bounding box within 4 x the tile's median D; the
    local spacing s = sqrt(footprint area / points) = 1/sqrt(rho); the local gap scale g = 90th percentile of
@@ -282,7 +283,7 @@ def detect_sampling_holes(xy, *, cell=None, false_rate=1e-6, min_spacings=3.0, t
         If ``xy`` is not of shape (N, 2), has fewer than 3 points, holds NaN or inf, spans no area, or an option
         is out of range.
     """
-    xy = _check(xy, cell=cell, false_rate=false_rate, min_spacings=min_spacings, tile_points=tile_points)
+    xy, box = _check(xy, cell=cell, false_rate=false_rate, min_spacings=min_spacings, tile_points=tile_points)
     n = len(xy)
     if max_cells is None:
         max_cells = int(min(max(16 * n, 1 << 22), 250_000_000))
@@ -291,7 +292,7 @@ def detect_sampling_holes(xy, *, cell=None, false_rate=1e-6, min_spacings=3.0, t
         if lattice is not None:
             return _gridded(xy, lattice, min_spacings=min_spacings, false_rate=false_rate,
                             return_distance=return_distance)
-    return _statistical(xy, cell=cell, false_rate=false_rate, min_spacings=min_spacings,
+    return _statistical(xy, box, cell=cell, false_rate=false_rate, min_spacings=min_spacings,
                         tile_points=int(tile_points), max_cells=int(max_cells), return_distance=return_distance)
 
 
@@ -308,15 +309,16 @@ def _check(xy, *, cell, false_rate, min_spacings, tile_points):
     if not np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.complexfloating):
         raise ValueError(f"detect_sampling_holes: xy must be real numbers, got dtype {arr.dtype}")
     arr = np.asarray(arr, dtype=np.float64)
-    with np.errstate(over="ignore", invalid="ignore"):
-        total = float(np.add.reduce(arr, axis=None))  # finite iff every value is (unless it overflows)
-    if not np.isfinite(total):
+    # per column: a reduction over axis 0 of an (N, 2) array is 8x slower than over a column
+    lo = np.array([arr[:, 0].min(), arr[:, 1].min()])
+    hi = np.array([arr[:, 0].max(), arr[:, 1].max()])
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all()):  # NaN propagates through min and max; so does inf
         bad = ~np.isfinite(arr)
         if bad.any():
             rows = np.flatnonzero(bad.any(axis=1))
             raise ValueError(f"detect_sampling_holes: xy holds non-finite values (NaN or inf) in {len(rows)} "
                              f"point(s), first at row {rows[0]}")
-    ext = arr.max(axis=0) - arr.min(axis=0)
+    ext = hi - lo
     if not (ext > 0).all():
         raise ValueError(f"detect_sampling_holes: the points span no area (extent {ext[0]:g} x {ext[1]:g})")
     if cell is not None and not (np.isfinite(cell) and cell > 0):
@@ -327,7 +329,7 @@ def _check(xy, *, cell, false_rate, min_spacings, tile_points):
         raise ValueError(f"detect_sampling_holes: min_spacings must be >= 0, got {min_spacings!r}")
     if not (int(tile_points) == tile_points and tile_points >= 16):
         raise ValueError(f"detect_sampling_holes: tile_points must be an integer >= 16, got {tile_points!r}")
-    return arr
+    return arr, (lo, hi)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -369,7 +371,7 @@ def _detect_lattice(xy, sample=20_000):
     return sx[0], sx[1], sy[1]
 
 
-def raster_lattice(xy, *, min_fill=0.25):
+def raster_lattice(xy, *, min_fill=0.25, offset=None):
     """The lattice of a raster handed over as points: ``(pitch, x0, y0)`` when every point lies on one
     axis-aligned square lattice (to 1e-6 of the pitch) and the points hold at least ``min_fill`` of its nodes in
     their bounding box, else None. The fill test keeps out clouds whose coordinates are merely quantised (LAS
@@ -378,9 +380,18 @@ def raster_lattice(xy, *, min_fill=0.25):
     Parameters
     ----------
     xy : ndarray, shape (N, 2)
+    offset : ndarray, shape (2,), optional
+        Judge ``xy - offset`` (the same answer), formed only when a sample of it lies on a lattice: most clouds
+        fail on the sample and never pay for the subtraction.
     """
     if len(xy) < 4:
         return None
+    if offset is not None:
+        n = len(xy)
+        idx = np.arange(n) if n <= 20_000 else np.random.default_rng(0).choice(n, 20_000, replace=False)
+        if _detect_lattice(xy[idx] - offset, sample=len(idx)) is None:  # the sample alone fails: so does xy
+            return None
+        xy = xy - offset
     lattice = _detect_lattice(xy)
     if lattice is None:
         return None
@@ -458,19 +469,28 @@ def _blocks(a, k):
     return np.repeat(np.repeat(a, k, axis=0), k, axis=1)
 
 
-def _statistical(xy, *, cell, false_rate, min_spacings, tile_points, max_cells, return_distance):
+def _statistical(xy, box, *, cell, false_rate, min_spacings, tile_points, max_cells, return_distance):
     n = len(xy)
     x, y = xy[:, 0], xy[:, 1]
-    lo = np.array([x.min(), y.min()])
-    hi = np.array([x.max(), y.max()])
+    lo, hi = box  # the points' bounding box, from the input checks
     ext = hi - lo
 
     # --- coarse density (cells of ~64 points at the bounding box's mean density): typical and dense spacing
     c0 = max(float(np.sqrt(ext[0] * ext[1] * 64.0 / n)), float(ext.max()) / 4096.0)
     ncx = int(ext[0] / c0) + 1
     ncy = int(ext[1] / c0) + 1
-    cid = np.minimum(((y - lo[1]) * (1.0 / c0)).astype(np.int64), ncy - 1) * ncx
-    cid += np.minimum(((x - lo[0]) * (1.0 / c0)).astype(np.int64), ncx - 1)
+    t = y - lo[1]  # in place: one temporary
+    t *= 1.0 / c0
+    cid = t.astype(np.int64)
+    np.minimum(cid, ncy - 1, out=cid)
+    cid *= ncx
+    np.subtract(x, lo[0], out=t)
+    t *= 1.0 / c0
+    cx = t.astype(np.int64)
+    del t
+    np.minimum(cx, ncx - 1, out=cx)
+    cid += cx
+    del cx
     ccount = np.bincount(cid, minlength=ncx * ncy)
     cc_occ = ccount[ccount > 0].astype(np.float64)
     rho_med = _weighted_quantile(cc_occ, cc_occ, 0.5) / c0 ** 2
@@ -560,18 +580,12 @@ def _distance_field(xy, origin, c, ny, nx, ts, nsx):
     psub = iy
     del ix
     occ = occ.reshape(ny, nx)
-    jy, jx = ndimage.distance_transform_edt(~occ, return_distances=False, return_indices=True)
-    if big:
-        jy = jy.astype(np.int64)
-    jy *= itype(nx)
-    jy += jx
-    del jx
-    fl = jy.ravel()
+    fl = _nearest_occupied(occ)  # scipy's feature transform, computed where it is cheap
     dx = np.take(px, fl).reshape(ny, nx)
-    del px
+    # dy in px's memory (px is done with): a fresh array this size costs its first touch (page faults)
+    dy = np.take(py, fl, out=px, mode="clip").reshape(ny, nx)
+    del px, py, fl
     dx -= np.arange(nx, dtype=np.float32) + np.float32(0.5)
-    dy = np.take(py, fl).reshape(ny, nx)
-    del py, fl, jy
     dy -= (np.arange(ny, dtype=np.float32) + np.float32(0.5))[:, None]
     dx *= dx
     dy *= dy
@@ -579,6 +593,201 @@ def _distance_field(xy, origin, c, ny, nx, ts, nsx):
     del dy
     D = np.sqrt(dx, out=dx)
     return D, occ, psub
+
+
+_RING = 5  # the ring pass resolves cells whose nearest occupied cell is within 5 cells
+_RING_OFFSETS = sorted(((dr, dc) for dr in range(-_RING, _RING + 1) for dc in range(-_RING, _RING + 1)
+                        if dr * dr + dc * dc <= _RING * _RING), key=lambda o: (o[0] ** 2 + o[1] ** 2, o[1], o[0]))
+_RING_LIMITS = {2: 0.6, 4: 0.45, 5: 0.3, 8: 0.2, 9: 0.15}  # before the offsets at squared distance d2: more
+_LIST_FRACTION = 0.05                                      # cells than this left, one full feature transform;
+#                                                            fewer than _LIST_FRACTION: on to the list of them
+_WINDOW_FRACTION = 0.5  # windows covering more of the grid than this: one full feature transform
+
+
+def _feature_transform(occ, itype):
+    """scipy's feature transform of the occupancy (ny, nx) as flat indices (ny * nx,) of ``itype``."""
+    jy, jx = ndimage.distance_transform_edt(~occ, return_distances=False, return_indices=True)
+    fl = jy.astype(itype, copy=False)
+    fl *= itype(occ.shape[1])
+    fl += jx
+    return fl.ravel()
+
+
+def _nearest_occupied(occ):
+    """Nearest occupied cell of every cell of an occupancy grid, as scipy's feature transform gives it.
+
+    The same flat indices as ``ndimage.distance_transform_edt(~occ, return_indices=True)`` (``jy * nx + jx``),
+    ties included: the nearest by Euclidean distance between cell centres, ties to the smaller column, then the
+    smaller row (how scipy's separable transform resolves them). Most cells lie within a few cells of an occupied
+    one: those are found by testing the offsets within 5 cells in that order (on the whole grid by shifted views
+    while more than 5 % of the cells are left, then on the list of those left); the others (the grid's margins
+    beyond the occupied rows and columns, holes) by scipy's transform on windows around them, kept where the
+    window holds the whole disc up to the distance found (so no nearer or tied cell lies outside it), else on
+    larger windows. An occupancy with many cells far from any occupied one takes scipy's transform on the whole
+    grid.
+
+    Parameters
+    ----------
+    occ : ndarray of bool, shape (ny, nx)
+        At least one cell occupied.
+
+    Returns
+    -------
+    ndarray of int32 (int64 for grids of 2**31 cells or more), shape (ny * nx,)
+    """
+    ny, nx = occ.shape
+    n = ny * nx
+    itype = np.int64 if n >= 2 ** 31 else np.int32
+    if not occ.any():
+        return _feature_transform(occ, itype)
+    R = _RING
+    W = nx + 2 * R
+    ptype = np.int64 if (ny + 2 * R) * W >= 2 ** 31 else np.int32
+    occp = np.zeros((ny + 2 * R, W), dtype=bool)
+    occp[R:ny + R, R:nx + R] = occ
+    code = np.zeros((ny, nx), dtype=np.uint8)  # per cell: index of its nearest's offset in _RING_OFFSETS
+    # cells beyond the occupied rows and columns (the grid's margins) go to the windows at once
+    rows_any = np.flatnonzero(occ.any(axis=1))
+    cols_any = np.flatnonzero(occ.any(axis=0))
+    box = (int(rows_any[0]), int(rows_any[-1]), int(cols_any[0]), int(cols_any[-1]))
+    margin = np.ones((ny, nx), dtype=bool)
+    margin[box[0]:box[1] + 1, box[2]:box[3] + 1] = False
+    out = np.flatnonzero(margin).astype(itype, copy=False)
+    del margin
+    unres = ~occ
+    unres[:box[0]], unres[box[1] + 1:], unres[:, :box[2]], unres[:, box[3] + 1:] = False, False, False, False
+    m = np.empty_like(unres)
+    mk = np.empty((ny, nx), dtype=np.uint8)
+    # the nearest offsets on the whole grid, by shifted views, while many cells are left
+    k, d2_prev = 1, 0
+    while k < len(_RING_OFFSETS):
+        dr, dc = _RING_OFFSETS[k]
+        d2 = dr * dr + dc * dc
+        if d2 != d2_prev:
+            d2_prev = d2
+            left = np.count_nonzero(unres)
+            if left <= _LIST_FRACTION * n:
+                break
+            if left > _RING_LIMITS.get(d2, _LIST_FRACTION if d2 > 2 else 1.0) * n:
+                return _feature_transform(occ, itype)  # many cells far from any occupied one: not worth it
+        sh = occp[R + dr:R + dr + ny, R + dc:R + dc + nx]
+        np.logical_and(unres, sh, out=m)
+        np.multiply(m.view(np.uint8), np.uint8(k), out=mk)
+        code += mk
+        unres ^= m
+        k += 1
+    del m, mk
+    u = np.flatnonzero(unres).astype(itype, copy=False)
+    del unres
+    # the other offsets on the list of cells still unresolved
+    rr, cc = np.divmod(u, itype(nx))
+    up = (rr.astype(ptype) + ptype(R)) * ptype(W) + (cc.astype(ptype) + ptype(R))
+    del rr, cc
+    occf = occp.ravel()
+    codef = code.ravel()
+    for k in range(k, len(_RING_OFFSETS)):  # a loop over the ~80 further offsets, each vectorised
+        if not len(up):
+            break
+        dr, dc = _RING_OFFSETS[k]
+        hit = occf[up + ptype(dr * W + dc)]
+        codef[u[hit]] = k
+        miss = ~hit
+        up, u = up[miss], u[miss]
+    off = np.array([dr * nx + dc for dr, dc in _RING_OFFSETS], dtype=itype)
+    near = np.empty(n, dtype=itype)
+    for s in range(0, n, 1 << 20):  # in blocks of rows: the temporaries stay small
+        e = min(s + (1 << 20), n)
+        np.add(np.arange(s, e, dtype=itype), np.take(off, codef[s:e]), out=near[s:e])
+    u = np.concatenate([u, out])
+    if len(u):
+        rr, cc = np.divmod(u.astype(np.int64), nx)
+        if not _far_cells(occ, rr, cc, near, itype, box):
+            fl = _feature_transform(occ, itype)
+            near[u] = fl[u]
+    return near
+
+
+def _far_cells(occ, rr, cc, near, itype, box):
+    """Fill ``near`` at the cells the ring pass left, from scipy's transform on windows.
+
+    The cells beyond the occupied rows / columns (the grid's margins) take four strips along the grid's sides,
+    the others blocks of ``2 x pad`` cells grown by ``pad``; a cell is kept where its window holds its whole disc
+    up to the distance found (then no nearer or tied occupied cell lies outside it), the others are retried with
+    twice the pad.
+
+    Parameters
+    ----------
+    occ : ndarray of bool, shape (ny, nx)
+    rr, cc : ndarray of int64, shape (K,)
+        The cells to fill.
+    near : ndarray, shape (ny * nx,)
+        Filled in place at ``rr * nx + cc``.
+    itype : numpy integer type of ``near``
+    box : (int, int, int, int)
+        First and last occupied row, first and last occupied column.
+
+    Returns
+    -------
+    bool
+        False when the windows would cover most of the grid (then some cells are not filled).
+    """
+    ny, nx = occ.shape
+    rmin, rmax, cmin, cmax = box
+    pad = 2 * _RING + 6
+    while len(rr):
+        if pad >= max(ny, nx):
+            return False
+        wins = []
+        side = np.where(rr > rmax, 0, np.where(rr < rmin, 1, np.where(cc < cmin, 2, np.where(cc > cmax, 3, 4))))
+        for s in range(4):
+            if (side == s).any():
+                sel = np.flatnonzero(side == s)
+                if s == 0:
+                    wins.append((sel, max(rmax + 1 - pad, 0), ny, 0, nx))
+                elif s == 1:
+                    wins.append((sel, 0, min(rmin + pad, ny), 0, nx))
+                elif s == 2:
+                    wins.append((sel, 0, ny, 0, min(cmin + pad, nx)))
+                else:
+                    wins.append((sel, 0, ny, max(cmax + 1 - pad, 0), nx))
+        inner = np.flatnonzero(side == 4)
+        if len(inner):  # blocks of 2 x pad cells holding far cells, each with a margin of pad
+            B = 2 * pad
+            bid = (rr[inner] // B) * (nx // B + 1) + cc[inner] // B
+            order = np.argsort(bid, kind="stable")
+            inner, bid = inner[order], bid[order]
+            starts = np.flatnonzero(np.r_[True, bid[1:] != bid[:-1]])
+            for a, b in zip(starts, np.r_[starts[1:], len(bid)]):  # a loop over the blocks holding far cells
+                sel = inner[a:b]
+                wins.append((sel, max(int(rr[sel].min()) - pad, 0), min(int(rr[sel].max()) + pad + 1, ny),
+                             max(int(cc[sel].min()) - pad, 0), min(int(cc[sel].max()) + pad + 1, nx)))
+        if sum((r1 - r0) * (c1 - c0) for _, r0, r1, c0, c1 in wins) > _WINDOW_FRACTION * ny * nx:
+            return False
+        fail = []
+        for sel, r0, r1, c0, c1 in wins:  # a loop over at most 4 strips and the blocks
+            sub = occ[r0:r1, c0:c1]
+            if not sub.any():
+                fail.append(sel)
+                continue
+            jy, jx = ndimage.distance_transform_edt(~sub, return_distances=False, return_indices=True)
+            i, j = rr[sel] - r0, cc[sel] - c0
+            fy, fx = jy[i, j].astype(np.int64), jx[i, j].astype(np.int64)
+            d2 = (fy - i) ** 2 + (fx - j) ** 2
+            ok = np.ones(len(sel), dtype=bool)
+            if r0 > 0:
+                ok &= (i + 1) ** 2 > d2
+            if r1 < ny:
+                ok &= (r1 - r0 - i) ** 2 > d2
+            if c0 > 0:
+                ok &= (j + 1) ** 2 > d2
+            if c1 < nx:
+                ok &= (c1 - c0 - j) ** 2 > d2
+            near[(rr[sel[ok]] * nx + cc[sel[ok]])] = ((fy[ok] + r0) * nx + fx[ok] + c0).astype(itype)
+            fail.append(sel[~ok])
+        fail = np.concatenate(fail) if fail else np.zeros(0, dtype=np.int64)
+        rr, cc = rr[fail], cc[fail]
+        pad *= 2
+    return True
 
 
 def _tail_rate(v, st):
@@ -737,8 +946,8 @@ def _exact_tail(ctx, g_eff, valid, cap):
     (grid units, on 121 cells per tile). Returns (exact D of those gaps, their tile rows and columns, number
     of points in the sample, k).
     """
-    D, xy, psub, origin, c, tc, ntx, nty, ntile = (ctx[k] for k in ("D", "xy", "psub", "origin", "c", "tc", "ntx",
-                                                                   "nty", "ntile"))
+    D, xy, psub, origin, c, tc, ntx, nty, ntile = (
+        ctx[k] for k in ("D", "xy", "psub", "origin", "c", "tc", "ntx", "nty", "ntile"))
     ny, nx = D.shape
     nv = int(ntile[valid].sum())
     if nv > _TAIL_POINTS:
@@ -796,7 +1005,7 @@ def _exact_tail(ctx, g_eff, valid, cap):
     off = np.array([(0, 0), (-1, 0), (1, 0), (0, -1), (0, 1)])
     qx = (cc[:, None] + off[None, :, 1] + 0.5).ravel()
     qy = (rr[:, None] + off[None, :, 0] + 0.5).ravel()
-    tree = cKDTree(pts)
+    tree = cKDTree(pts, balanced_tree=False, compact_nodes=False)  # builds 2x faster; the same distances
     d = tree.query(np.c_[qx, qy], k=1)[0].reshape(len(rr), len(off)).max(axis=1)
     # the grid's bias on the 90th percentile of D over the footprint, on an 11 x 11 lattice of cells per tile
     pt = np.flatnonzero(pick.ravel())
@@ -807,11 +1016,18 @@ def _exact_tail(ctx, g_eff, valid, cap):
     dg = D[li, lj].reshape(len(pt), -1).astype(np.float64)
     dx = tree.query(np.c_[lj.ravel() + 0.5, li.ravel() + 0.5], k=1)[0].reshape(len(pt), -1)
     inside = dg <= cap.ravel()[pt][:, None]
+    # per sampled tile with >= 60 cells inside; np.quantile along rows of the tiles with as many cells (the same
+    # values as one call per tile), a loop over the distinct counts (at most 62)
+    cnt = inside.sum(axis=1)
     ks = []
-    for a, b, m in zip(dg, dx, inside):  # per sampled tile (a few hundred), 121 cells each
-        if m.sum() >= 60:
-            ks.append(np.quantile(a[m], 0.9) ** 2 - np.quantile(b[m], 0.9) ** 2)
-    k_bias = float(np.clip(np.median(ks), 0.0, 1.0)) if ks else 0.0
+    for m_n in np.unique(cnt[cnt >= 60]):
+        rows_n = np.flatnonzero(cnt == m_n)
+        sel_n = inside[rows_n]
+        qa = np.quantile(dg[rows_n][sel_n].reshape(len(rows_n), m_n), 0.9, axis=1)
+        qb = np.quantile(dx[rows_n][sel_n].reshape(len(rows_n), m_n), 0.9, axis=1)
+        ks.append(qa ** 2 - qb ** 2)
+    ks = np.concatenate(ks) if ks else []
+    k_bias = float(np.clip(np.median(ks), 0.0, 1.0)) if len(ks) else 0.0
     return d, ti, tj, n_s, k_bias
 
 
@@ -992,7 +1208,7 @@ def _exact_cores(rows, cols, D, T, xy, psub, origin, c, tc, ntx, nty):
     if len(sel) == 0:
         return rows[~amb], cols[~amb]
     pts = (xy[sel] - origin) / c
-    d, _ = cKDTree(pts).query(np.c_[ac + 0.5, ar + 0.5], k=1)
+    d, _ = cKDTree(pts, balanced_tree=False, compact_nodes=False).query(np.c_[ac + 0.5, ar + 0.5], k=1)
     ok = ~amb
     ok[np.flatnonzero(amb)[d > at]] = True
     return rows[ok], cols[ok]
@@ -1049,17 +1265,32 @@ def grid_like(xy, *, boxes=6) -> bool:
     probe = xy[rng.integers(0, len(xy), size=min(len(xy), 4096))]
     lo, hi = probe.min(axis=0), probe.max(axis=0)
     side = float(np.sqrt(max(np.prod(hi - lo), 1e-300) * 16384 / len(xy)))
-    # one pass over the points: their cell in a grid of boxes; the boxes judged are those of random points
+    # the points' cells in a grid of boxes; the boxes judged are those of random points. The row of every point
+    # first, the column only of the points in the chosen boxes' rows
     ncx = int((hi[0] - lo[0]) / side) + 3
     ncy = int((hi[1] - lo[1]) / side) + 3
-    cell = np.clip(np.floor((xy[:, 1] - lo[1]) / side).astype(np.int64) + 1, 0, ncy - 1) * ncx
-    cell += np.clip(np.floor((xy[:, 0] - lo[0]) / side).astype(np.int64) + 1, 0, ncx - 1)
-    chosen = np.unique(cell[rng.integers(0, len(xy), size=boxes)])
+
+    def index(v, o, m):  # box row (column) of coordinates v: floor((v - o) / side) + 1, clipped to [0, m)
+        t = v - o
+        t /= side
+        np.floor(t, out=t)
+        t += 1
+        np.clip(t, 0, m - 1, out=t)
+        return t.astype(np.int64)
+
+    pick = rng.integers(0, len(xy), size=boxes)
+    chosen = np.unique(index(xy[pick, 1], lo[1], ncy) * ncx + index(xy[pick, 0], lo[0], ncx))
+    row_flag = np.zeros(ncy, dtype=bool)
+    row_flag[chosen // ncx] = True
+    cand = np.flatnonzero(row_flag[index(xy[:, 1], lo[1], ncy)])
+    cell = index(xy[cand, 1], lo[1], ncy) * ncx + index(xy[cand, 0], lo[0], ncx)
     flag = np.zeros(ncx * ncy, dtype=bool)
     flag[chosen] = True
-    near = np.flatnonzero(flag[cell])
-    near = near[np.argsort(cell[near], kind="stable")]
-    starts = np.searchsorted(cell[near], chosen)
+    keep = flag[cell]
+    near, cell = cand[keep], cell[keep]
+    order = np.argsort(cell, kind="stable")
+    near, cell = near[order], cell[order]
+    starts = np.searchsorted(cell, chosen)
     cvs = []
     for k in range(len(chosen)):
         box = xy[near[starts[k]:starts[k + 1] if k + 1 < len(chosen) else len(near)]]

@@ -89,33 +89,66 @@ def sampling_labels(field: HeightField, local_xy, *, ring_width=3, false_rate=1e
         Per hole: its bounding box grown by ``ring_width`` (clipped to the grid).
     detection : dict
         The detection's parameters (local spacing, threshold, ...) and ``below_cell``: the holes found that hold
-        no empty cell of the height field (smaller than a cell, they cannot be filled at this cell size).
+        no empty cell of the height field (smaller than a cell; :meth:`Detect.detect` cuts them in finer cells).
+    found : SamplingHoles
+        The detection itself, on its own grid.
     """
     det = detect_sampling_holes(local_xy, false_rate=false_rate, min_spacings=min_spacings)
+    labels, present = _numbered(_detected_ids(field, det), det.n_holes)
+    windows = _windows(labels, ring_width)
+    detection = {"gaps": "sampling", **{k: v for k, v in det.summary().items() if k not in ("holes", "tail")},
+                 "found": int(det.n_holes), "below_cell": int(det.n_holes - present[1:].sum())}
+    return labels, windows, detection, det
+
+
+def _detected_ids(field: HeightField, det):
+    """Per cell of ``field``: the detected hole (id in ``det.labels``) its centre lies in; 0 elsewhere and on
+    every cell holding points (data, whatever the detection grid says)."""
     ny, nx = field.shape
     h = field.cell_size
     jx = np.floor((field.grid_origin[0] + (np.arange(nx) + 0.5) * h - det.grid_origin[0]) / det.cell).astype(np.int64)
     iy = np.floor((field.grid_origin[1] + (np.arange(ny) + 0.5) * h - det.grid_origin[1]) / det.cell).astype(np.int64)
     okx = (jx >= 0) & (jx < det.shape[1])
     oky = (iy >= 0) & (iy < det.shape[0])
-    labels = np.zeros((ny, nx), dtype=np.int32)
-    labels[np.ix_(oky, okx)] = det.labels[np.ix_(iy[oky], jx[okx])]
-    labels[field.known] = 0  # a cell holding points is data, whatever the fine grid says
-    # number the holes in the order of their first cell, row by row, as the cell rule does
-    flat = labels.ravel()
+    ids = np.zeros((ny, nx), dtype=np.int32)
+    ids[np.ix_(oky, okx)] = det.labels[np.ix_(iy[oky], jx[okx])]
+    ids[field.known] = 0
+    return ids
+
+
+def _numbered(ids, n):
+    """Holes numbered 1.. in the order of their first cell, row by row, as the cell rule numbers them.
+
+    Returns (labels, present): ``present[k]`` says detected hole k holds a cell of the grid (``present[0]`` is
+    False)."""
+    flat = ids.ravel()
     at = np.flatnonzero(flat)
-    first = np.full(det.n_holes + 1, flat.size, dtype=np.int64)
+    first = np.full(n + 1, flat.size, dtype=np.int64)
     np.minimum.at(first, flat[at], at)
     present = first < flat.size
     present[0] = False
-    relabel = np.zeros(det.n_holes + 1, dtype=np.int32)
-    ids = np.flatnonzero(present)
-    relabel[ids[np.argsort(first[ids], kind="stable")]] = np.arange(1, len(ids) + 1, dtype=np.int32)
-    labels = relabel[labels]
-    windows = _windows(labels, ring_width)
-    detection = {"gaps": "sampling", **{k: v for k, v in det.summary().items() if k not in ("holes", "tail")},
-                 "found": int(det.n_holes), "below_cell": int(det.n_holes - present.sum())}
-    return labels, windows, detection
+    relabel = np.zeros(n + 1, dtype=np.int32)
+    found = np.flatnonzero(present)
+    relabel[found[np.argsort(first[found], kind="stable")]] = np.arange(1, len(found) + 1, dtype=np.int32)
+    return relabel[ids], present
+
+
+#: the finer grid of holes smaller than a cell: cells of about this many median spacings (1.5: a jittered grid's
+#: or a Poisson cloud's cells mostly hold a point, and a hole 3 spacings across holds an empty one)
+FINE_SPACINGS = 1.5
+
+
+def fine_field(scan: Scan, field: HeightField) -> HeightField:
+    """The scan binned on a grid nested in ``field``'s (same frame and origin), its cell divided by the integer
+    nearest ``cell / (FINE_SPACINGS x spacing)`` (at least 2): where holes smaller than a cell are cut."""
+    from stages.project import bin_heights
+
+    h = field.cell_size / max(2, int(round(field.cell_size / (FINE_SPACINGS * max(field.spacing, 1e-300)))))
+    origin, height, count, point_cell = bin_heights(field.frame.to_local(scan.points), cell_size=h,
+                                                    aggregate=field.aggregate, grid_origin=field.grid_origin)
+    return HeightField(frame=field.frame, grid_origin=origin, cell_size=h, height=height, count=count,
+                       point_cell=point_cell, aggregate=field.aggregate, folded_fraction=field.folded_fraction,
+                       spacing=field.spacing)
 
 
 def _points_by_cell(point_cell, wanted_cells):
@@ -203,7 +236,10 @@ class Detect(Stage):
         """The holes, and the parameters the detection used (for the report)."""
         w = self["ring_width"]
         h = field.cell_size
-        local_xy = field.frame.to_local(scan.points)[:, :2] if field.covered is None else None
+        local_xy = None
+        if field.covered is None:  # the projection's local coordinates when it kept them (the same values)
+            local_xy = field.local_xy if field.local_xy is not None and len(field.local_xy) == scan.n_points \
+                else field.frame.to_local(scan.points)[:, :2]
         gaps = self["gaps"]
         if gaps == "auto" and local_xy is not None:
             # chance gaps of a cell or more are rare on grid-like sampling, and the cell rule keeps each hole's
@@ -211,19 +247,43 @@ class Detect(Stage):
             gaps = "cells" if len(local_xy) < 3 or grid_like(local_xy) else "sampling"
         if gaps == "sampling" and local_xy is not None:
             try:
-                labels, windows, detection = sampling_labels(
+                labels, windows, detection, det = sampling_labels(
                     field, local_xy, ring_width=w,
                     false_rate=self["false_rate"], min_spacings=self["min_spacings"])
             except ValueError as err:
                 raise self.error(f"{scan.label}: {err}") from None
         else:
+            det = None
             labels, windows = find_holes(field.known, ring_width=w)
             detection = {"gaps": "cells", "cell": float(h), "median_spacing": field.spacing, "found": len(windows),
                          "rule": "an enclosed region of empty cells" + (
                              " (auto: grid-like sampling)" if self["gaps"] == "auto" and local_xy is not None
                              else " (a mesh: its faces cover the cells)" if local_xy is None else "")}
+        holes = self._holes(scan, field, labels, windows)
+        if det is not None and detection["below_cell"]:
+            # holes smaller than a cell of the fill's grid: cut in a finer grid of their own, filled at that
+            # resolution (the detection grid is finer still, but its cells are not the data's)
+            fine = fine_field(scan, field)
+            ids = _detected_ids(fine, det)
+            _, on_scan_grid = _numbered(_detected_ids(field, det), det.n_holes)
+            ids[on_scan_grid[ids]] = 0
+            fine_labels, _ = _numbered(ids, det.n_holes)
+            fine_holes = self._holes(scan, fine, fine_labels, _windows(fine_labels, w), first_id=len(holes) + 1,
+                                     fine=True)
+            holes += fine_holes
+            detection["fine_cell"] = float(fine.cell_size)
+            detection["below_cell_cut"] = len(fine_holes)
+        return holes, detection
+
+    def _holes(self, scan: Scan, field: HeightField, labels, windows, *, first_id=1, fine=False) -> list[Hole]:
+        """Holes numbered from ``first_id``, from a labelling of ``field`` and its windows, with their rings,
+        sizes and skip reasons; with ``fine`` (``field`` is a finer grid than the scan's) each carries it as
+        ``Hole.field``."""
         if not windows:
-            return [], detection
+            return []
+        w = self["ring_width"]
+        h = field.cell_size
+        own = field if fine else None
         cells_per_hole = np.bincount(labels.ravel())[1:]
         ny, nx = field.shape
         ring_masks = []
@@ -266,9 +326,9 @@ class Detect(Stage):
                     reason = (f"not 2.5D: {folded} of {judged} ring cells hold several surfaces (a closed or "
                               "overhanging part); a height-field patch would cut through it")
             holes.append(Hole(
-                id=len(holes) + 1, window=(rows, cols), mask=mask, ring_mask=ring, cells=cells, area=float(area),
-                centroid=xy.mean(axis=0),
+                id=first_id + len(holes), window=(rows, cols), mask=mask, ring_mask=ring, cells=cells,
+                area=float(area), centroid=xy.mean(axis=0),
                 bbox=np.array([xy[:, 0].min() - h / 2, xy[:, 0].max() + h / 2,
                                xy[:, 1].min() - h / 2, xy[:, 1].max() + h / 2]),
-                ring_indices=np.sort(ring_idx), skip_reason=reason))
-        return holes, detection
+                ring_indices=np.sort(ring_idx), skip_reason=reason, field=own))
+        return holes

@@ -63,17 +63,21 @@ def _plot(path, panels, field, outline, title):
 
 
 def render_hole_map(path, field: HeightField, holes, *, title=""):
-    """PNG of the height field (local frame, viewed from +z) with the holes outlined in red."""
+    """PNG of the height field (local frame, viewed from +z) with the holes outlined in red (those smaller than
+    a cell, cut in a finer grid of their own, are below the map's resolution)."""
+    holes = [h for h in holes if h.field is None]
     outline = _outline(_pyvista(), field, [(h.window[0], h.window[1], h.mask) for h in holes]) if holes else None
     _plot(path, [("height field", np.array(field.height))], field, outline, title)
 
 
 def render_preview(path, scan_in, field: HeightField, holes, patches, repaired):
-    """PNG: the height field before (holes empty) and after (patch heights in the hole cells), holes outlined."""
+    """PNG: the height field before (holes empty) and after (patch heights in the hole cells), holes outlined;
+    holes smaller than a cell (cut in a finer grid of their own) are below the map's resolution."""
     after = np.array(field.height)
+    holes = [h for h in holes if h.field is None]
     by_id = {h.id: h for h in holes}
     for p in patches:
-        if p.surface is None:
+        if p.surface is None or p.hole_id not in by_id:
             continue
         hole = by_id[p.hole_id]
         rows, cols = hole.window

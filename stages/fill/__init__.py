@@ -7,5 +7,9 @@
 * :mod:`.biharmonic` -- ``fill.biharmonic``, thin-plate inpainting, the fallback of every method;
 * :mod:`.rbf_tension` -- ``fill.rbf_tension``, RBF under tension with a volume constraint;
 * :mod:`.powell_sabin` -- ``fill.powell_sabin``, Powell-Sabin splines with area and curvature constraints;
+* :mod:`.kriging` -- ``fill.kriging``, universal kriging from the ring's raw points with a variogram fitted around
+  the hole, for rough terrain (optionally a conditional simulation);
+* :mod:`.plateau` -- ``fill.plateau``, edge-preserving (Huber-TGV) inpainting split along the depth edges that
+  cross the hole, for piecewise-flat data (disparity maps, range images);
 * :mod:`.auto` -- ``fill.auto``, per hole the method that best re-fills known data next to it.
 """

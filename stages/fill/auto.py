@@ -8,12 +8,13 @@ empties: the copied cells, and the points of the cells around them that fall, tr
 has no point nearby (the real rim cells are only partly covered; a grid-aligned copy would flatter grid methods).
 Every candidate fills every problem through its own ``fill`` (the same code that fills the real hole) on a copy of
 the height field without the held-out data; its error on a problem is the RMSE of its residuals at the held-out
-raw points, averaged per cell (that shrinks the sampling noise).  The candidate with the lowest quadratic mean of
-these errors over the problems fills the real hole; if it raises there, the next best does (status
-``fallback``, the failure in ``reason``).  Candidates run cheapest first, and one stops as soon as its squared
-errors so far add up to more than a finished candidate's whole sum: it can no longer win, so the choice is that of
-running every candidate on every problem, at a fraction of the cost (issue 15; ``benchmarks/README.md``, "fill.auto's
-cost").  Holes of at most
+raw points, averaged per cell (that shrinks the sampling noise).  The candidate with the lowest geometric mean of
+these errors over the problems fills the real hole (each problem counts as a factor: a quadratic mean let the one
+problem where every candidate errs most decide, a copy over a depth edge of a disparity map, say, and chose a
+smooth fill 2.5x worse than the edge-following one the other problems preferred); if it raises there, the next best
+does (status ``fallback``, the failure in ``reason``).  Candidates run cheapest first, and one stops once it is
+behind the best finished candidate, on the problems both ran, by more than ``CV_STOP_FACTOR`` for every problem it
+has still to run (issue 15; ``benchmarks/README.md``, "fill.auto's cost").  Holes of at most
 ``tiny_cells`` cells take ``fill.biharmonic`` without any cross-validation (every method agrees on them; the
 choice costs more than it gains).
 
@@ -25,7 +26,8 @@ them); a blend of C¹ patches that each match the ring is C¹ and matches it too
 
 The report carries the choice: ``params = {"method"`` (a stage name or ``"blend"``), ``"candidate"`` (the best, or
 the heaviest in a blend), ``"weights", "method_params", "cv_rmse"`` (per candidate; None for one that failed or
-stopped), ``"cv_stopped"`` (per stopped candidate: problems run, of how many, and the score it had at least reached),
+stopped), ``"cv_stopped"`` (per stopped candidate: problems run, of how many, its geometric mean so far, the
+candidate it fell behind and by what factor on those problems),
 ``"cv_rmse_blend", "problems", "reason"}`` and ``extra["auto_cv"]`` with the per-problem errors (None where not
 run).
 """
@@ -51,7 +53,9 @@ _EIGHT = np.ones((3, 3), dtype=bool)
 #: candidate key -> (stage name, options)
 CANDIDATES = {
     "biharmonic": ("fill.biharmonic", {}),
+    "plateau": ("fill.plateau", {}),
     "rbf": ("fill.rbf_tension", {}),
+    "kriging": ("fill.kriging", {}),
     "rbf_volume_auto": ("fill.rbf_tension", {"volume": "auto"}),
     "powell_sabin": ("fill.powell_sabin", {}),
 }
@@ -285,8 +289,11 @@ def _problems(scan, field, hole, folds):
     # band's far edge cuts cells as the real rim does); it tests each method on this hole's own surroundings
     band = _band(scan, field, hole, rw)
     if band is not None:
-        out.append(band + ("band of the ring",))
+        out.append(band + (BAND_LABEL,))
     return out
+
+
+BAND_LABEL = "band of the ring"
 
 
 def _band(scan, field, hole, rw):
@@ -315,17 +322,41 @@ def _band(scan, field, hole, rw):
 
 
 #: the order candidates are cross-validated in: cheapest first (seconds a problem on the fidelity holes: biharmonic
-#: 0.01, rbf 0.1-0.4, rbf_volume_auto 0.05-0.3, powell_sabin 0.05-2.5), so the cheap ones set the bound early
-_CV_COST = {"biharmonic": 0, "rbf": 1, "rbf_volume_auto": 2, "powell_sabin": 3}
+#: 0.01, plateau 0.05-0.4, rbf 0.1-0.4, kriging 0.1-0.6, rbf_volume_auto 0.05-0.3, powell_sabin 0.05-2.5), so the
+#: cheap ones set the bound early
+_CV_COST = {"biharmonic": 0, "plateau": 1, "rbf": 2, "kriging": 3, "rbf_volume_auto": 4, "powell_sabin": 5}
+
+#: a candidate stops once it is behind the best finished one, on the problems both have run, by more than this factor
+#: for each problem it has still to run (geometric means): to win it would have to beat that candidate by more than
+#: this factor on every remaining problem. Simulated on the 25 fidelity holes' full cross-validations, 2, 3, 4 and 8
+#: all keep every choice of running every candidate on every problem (2 saves 15 % of the fills)
+CV_STOP_FACTOR = 2.0
+_TINY = 1e-300  # an exact refit (error 0) as a finite log
+
+#: the band problem's weight in a score, per copy of the hole: the band is the hole's own surroundings, where a
+#: copy elsewhere may not see what matters (a bump at the rim that an RBF rings on: tests/stages/fill/test_auto.py
+#: needs more than 1.5); on the fidelity suite's 25 holes, 1 to 3 give the same median ratio to the best peer
+#: (0.44) and worst (1.74), the band alone 0.48 (benchmarks/README.md, "fill.auto's cost")
+BAND_WEIGHT = 2.0
 
 
-def _scores(errors):
-    """Per candidate: the quadratic mean of its errors over the problems (the hardest problem, most like a large
-    hole, weighs most; a candidate that fails on one problem is not chosen); inf if it failed anywhere."""
+def _problem_weights(problems):
+    """Per problem its weight in a score: 1 a copy, ``BAND_WEIGHT`` x the copies (at least 1) the band."""
+    copies = sum(1 for p in problems if p[-1] != BAND_LABEL)
+    return [BAND_WEIGHT * max(copies, 1) if p[-1] == BAND_LABEL else 1.0 for p in problems]
+
+
+def _scores(errors, weights):
+    """Per candidate: the weighted geometric mean of its errors over the problems (``weights``, per problem); inf
+    if it failed on one. Each problem counts as a factor: in a quadratic mean, the one problem where every candidate
+    errs most, a copy over a depth edge of a disparity map say, decides alone."""
     out = {}
     for key, errs in errors.items():
-        vals = np.array([e for e in errs if e is not None], dtype=float)
-        out[key] = float(np.sqrt(np.mean(vals * vals))) if len(vals) else float("inf")
+        run = [(e, w) for e, w in zip(errs, weights) if e is not None]
+        vals = np.array([e for e, _ in run], dtype=float)
+        w = np.array([w for _, w in run], dtype=float)
+        ok = len(vals) and np.all(np.isfinite(vals))
+        out[key] = float(np.exp(w @ np.log(np.maximum(vals, _TINY)) / w.sum())) if ok else float("inf")
     return out
 
 
@@ -334,8 +365,8 @@ class FillAuto(FillStage):
     help = ("Per hole, the method that best re-fills held-out known data next to it (cross-validation on copies of "
             "the hole's shape); candidates' errors in the report.")
     options = (
-        Option("candidates", "auto", "auto (biharmonic, rbf, rbf_volume_auto, powell_sabin when registered) or a "
-               "list of those", _candidates),
+        Option("candidates", "auto", "auto (biharmonic, plateau, rbf, kriging, rbf_volume_auto, powell_sabin when "
+               "registered) or a list of those", _candidates),
         Option("folds", 2, "pseudo-holes per hole (copies of its shape where the scan is known)",
                lambda v, *, name: integer(v, name=name, min=1, max=6)),
         Option("blend", False, "fill with the convex blend of candidates that cross-validates best, when it beats "
@@ -367,8 +398,8 @@ class FillAuto(FillStage):
         problems = _problems(scan, field, hole, self["folds"])
         errors, resid, scores, stopped = self._cross_validate(scan, field, stages, problems)
         weights = _blend_weights(resid, scores) if self["blend"] else {}
-        # best first; a stopped candidate after every finished one, by the score it had at least reached
-        order = sorted(stages, key=lambda k: (scores[k], stopped.get(k, {}).get("rmse_at_least", 0.0),
+        # best first; a stopped candidate after every finished one, the least far behind first
+        order = sorted(stages, key=lambda k: (scores[k], stopped.get(k, {}).get("behind_by", 0.0),
                                               list(stages).index(k)))
         failures = []  # what failed on the real hole before the fill that stands: the report says so
         if len(weights) > 2:  # two candidates or more, plus "_cv"
@@ -400,14 +431,15 @@ class FillAuto(FillStage):
 
     def _cross_validate(self, scan, field, stages, problems, *, stop=True):
         """Each candidate's error on each usable problem, the cheapest candidates first (the first on the problems
-        with the fewest held-out cells first, the others where the best so far errs most).  A candidate stops as soon as its sum of squared errors so far
-        exceeds the whole sum of one that has finished: its quadratic mean can no longer be the lowest, so the
-        choice is the one running every candidate on every problem would make (``stop=False`` runs them all, and
-        so does ``blend``, which needs every residual).
+        with the fewest held-out cells first, the others where the best so far errs most).  A candidate stops once
+        its errors so far are, in product, more than ``CV_STOP_FACTOR`` per problem left behind those of the best
+        finished candidate on the same problems: to win it would have to beat that one by more than the factor on
+        every remaining problem (``stop=False`` runs them all, and so does ``blend``, which needs every residual).
 
         Returns (errors, resid, scores, stopped): per candidate its error and residuals per problem (None where
         unusable or not run), its score (:func:`_scores`; inf if it failed on a problem or stopped) and, for the
-        stopped ones, ``{"problems": run, "of": usable, "rmse_at_least": lower bound of the score}``.
+        stopped ones, ``{"problems": run, "of": usable, "cv_rmse_so_far": geometric mean of its errors so far,
+        "best": the finished candidate it fell behind, "behind_by": by what factor on those problems}``.
         """
         n = len(problems)
         errors = {key: [None] * n for key in stages}
@@ -432,32 +464,42 @@ class FillAuto(FillStage):
             return (r, e) if np.isfinite(r) else (float("inf"), None)
 
         stopped = {}
-        self._run_candidates(stages, usable, problems, measure, errors, resid, stopped, stop)
-        scores = _scores(errors)
+        weights = _problem_weights(problems)
+        self._run_candidates(stages, usable, weights, problems, measure, errors, resid, stopped, stop)
+        scores = _scores(errors, weights)
         for key in stopped:
             scores[key] = float("inf")
         return errors, resid, scores, stopped
 
-    def _run_candidates(self, stages, usable, problems, measure, errors, resid, stopped, stop):
+    def _run_candidates(self, stages, usable, weights, problems, measure, errors, resid, stopped, stop):
         """The loop of :meth:`_cross_validate`: fills ``errors``, ``resid`` and ``stopped`` in place."""
-        bound, best = float("inf"), None  # the lowest whole sum of squared errors of a finished candidate
+        bound, best = float("inf"), None  # the lowest whole sum of log errors of a finished candidate
         for key in sorted(stages, key=lambda k: _CV_COST.get(k, len(_CV_COST))):
-            stage, total = stages[key], 0.0
-            # where the best so far errs most for the cost first (cells squared: a Powell-Sabin fill's cost grows
-            # faster than its cells), as there a rival is likeliest to fall behind early: on the 38 holes of the
-            # sample scans and the fidelity suite, 62 s of candidate fills against 67 s smallest problem first
-            # and 86 s without stopping (the seconds measured per fill in a full cross-validation)
+            stage, total, behind = stages[key], 0.0, 0.0
+            # the band first (most of the score: a rival far behind there stops before its copies; simulated on the
+            # 25 fidelity holes' full cross-validations, 295 of 438 fills against 361 copies first, the same
+            # choices), then where the best so far errs most for the cost (cells squared: a Powell-Sabin fill's
+            # cost grows faster than its cells)
             order = usable if best is None else sorted(
-                usable, key=lambda j: -errors[best][j] ** 2 / max(problems[j][0].cells, 1) ** 2)
+                usable, key=lambda j: (-weights[j], -errors[best][j] ** 2 / max(problems[j][0].cells, 1) ** 2))
+            left = sum(weights[j] for j in usable)  # weight of the problems still to run
+            done = 0.0
             for ran, j in enumerate(order, start=1):
                 r, e = measure(stage, j)
                 errors[key][j], resid[key][j] = r, e
-                total += r * r
                 if not np.isfinite(r):
                     break
-                if stop and not self["blend"] and ran < len(usable) and total > bound * (1 + 1e-9):
-                    stopped[key] = {"problems": ran, "of": len(usable),
-                                    "rmse_at_least": float(np.sqrt(total / len(usable)))}
+                w = weights[j]
+                total += w * np.log(max(r, _TINY))
+                done += w
+                left -= w
+                if best is None:
+                    continue
+                behind += w * (np.log(max(r, _TINY)) - np.log(max(errors[best][j], _TINY)))
+                if stop and not self["blend"] and ran < len(usable) and \
+                        behind > left * np.log(CV_STOP_FACTOR) + 1e-12:
+                    stopped[key] = {"problems": ran, "of": len(usable), "cv_rmse_so_far": float(np.exp(total / done)),
+                                    "best": best, "behind_by": float(np.exp(behind / done))}
                     break
             else:
                 if total < bound:

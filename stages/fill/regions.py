@@ -327,24 +327,41 @@ class CellRegion:
 
     def meets_triangles(self, tri):
         """Exact separating-axis test of each closed triangle against the closed cells of the region."""
-        tri = np.asarray(tri, dtype=float)
+        tri = np.asarray(tri, dtype=float).reshape(-1, 3, 2)
         h = self.cell_size
-        cells = self.cells
-        lo = self.origin + cells[:, ::-1] * h  # (K, 2) lower-left corners (x, y)
+        ny, nx = self.mask.shape
         out = np.zeros(len(tri), dtype=bool)
-        for t, v in enumerate(tri):
-            vmin, vmax = v.min(axis=0), v.max(axis=0)
-            cand = np.all(lo <= vmax, axis=1) & np.all(lo + h >= vmin, axis=1)
-            if not cand.any():
-                continue
-            c_lo = lo[cand]
-            corners = np.stack([c_lo, c_lo + [h, 0], c_lo + [h, h], c_lo + [0, h]], axis=1)  # (C, 4, 2)
-            separated = np.zeros(len(c_lo), dtype=bool)
-            for k in range(3):
-                e = v[(k + 1) % 3] - v[k]
-                n = np.array([-e[1], e[0]])
-                tp = v @ n
-                cp = corners @ n
-                separated |= (cp.max(axis=1) < tp.min()) | (cp.min(axis=1) > tp.max())
-            out[t] = bool((~separated).any())
+        if not len(tri):
+            return out
+        # (triangle, cell) pairs only for the cells near each triangle's bounding box (a cell of margin), all
+        # tested at once: every cell against every triangle, a triangle at a time, was half a second on a large
+        # hole
+        vmins, vmaxs = tri.min(axis=1), tri.max(axis=1)
+        i_lo = np.clip(np.floor((vmins - self.origin) / h).astype(np.int64) - 1, 0, [nx, ny])
+        i_hi = np.clip(np.floor((vmaxs - self.origin) / h).astype(np.int64) + 2, 0, [nx, ny])
+        span = i_hi - i_lo
+        pair_t, pair_x, pair_y = [], [], []
+        for dy in range(int(span[:, 1].max())):
+            for dx in range(int(span[:, 0].max())):
+                ok = (dx < span[:, 0]) & (dy < span[:, 1])
+                t = np.flatnonzero(ok)
+                ix, iy = i_lo[t, 0] + dx, i_lo[t, 1] + dy
+                hit = self.mask[iy, ix]
+                pair_t.append(t[hit])
+                pair_x.append(ix[hit])
+                pair_y.append(iy[hit])
+        t = np.concatenate(pair_t)
+        lo = self.origin + np.c_[np.concatenate(pair_x), np.concatenate(pair_y)] * h
+        cand = np.all(lo <= vmaxs[t], axis=1) & np.all(lo + h >= vmins[t], axis=1)
+        t, lo = t[cand], lo[cand]
+        v = tri[t]  # (P, 3, 2)
+        corners = np.stack([lo, lo + [h, 0], lo + [h, h], lo + [0, h]], axis=1)  # (P, 4, 2)
+        separated = np.zeros(len(t), dtype=bool)
+        for k in range(3):
+            e = v[:, (k + 1) % 3] - v[:, k]
+            n = np.stack([-e[:, 1], e[:, 0]], axis=1)  # (P, 2)
+            tp = (v @ n[:, :, None])[..., 0]
+            cp = (corners @ n[:, :, None])[..., 0]
+            separated |= (cp.max(axis=1) < tp.min(axis=1)) | (cp.min(axis=1) > tp.max(axis=1))
+        out[t[~separated]] = True
         return out

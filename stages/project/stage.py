@@ -32,8 +32,16 @@ def _sample(points, size, seed=0):
     """About ``size`` random rows (drawn with replacement: a permutation of 10 M rows costs more than the fit)."""
     if len(points) <= size:
         return points
-    idx = np.unique(np.random.default_rng(seed).integers(0, len(points), size=size))
-    return points[idx]
+    return points[_sorted_unique(np.random.default_rng(seed).integers(0, len(points), size=size))]
+
+
+def _sorted_unique(a):
+    """``np.unique`` of a 1-D integer array, by a sort (numpy 2's hash-based unique is 25x slower here)."""
+    a = np.sort(a)
+    keep = np.empty(len(a), dtype=bool)
+    keep[:1] = True
+    np.not_equal(a[1:], a[:-1], out=keep[1:])
+    return a[keep]
 
 
 def axis_frame(points, axis):
@@ -206,7 +214,72 @@ def median_spacing(xy, *, windows=16, per_window=4000, seed=0):
     tag = flag[cells]
     near = tag > 0
     pts = xy[near]
-    return _nn_median(pts, pts[tag[near] == 2])
+    is_query = tag[near] == 2
+    return _windows_nn_median(pts, is_query, lo, inv, ncx, ncells // ncx, 3.0 * side / np.sqrt(per_window))
+
+
+def _windows_nn_median(pts, is_query, lo, inv, ncx, ncy, margin):
+    """:func:`_nn_median` of ``pts[is_query]`` in ``pts`` (the windows' cells and their 8 neighbours), the same
+    value from a tree of far fewer points: the windows' points and the neighbours' points within ``margin`` of
+    their own cell's edge (a query's nearest neighbour in another cell is within its distance of that cell's
+    edge). Exact: used only when every query's nearest neighbour is nearer than ``margin`` (else the margin is
+    grown to the largest distance found for the others, an upper bound of theirs), no point is duplicated and
+    every query lies inside its window's cell (else the whole block is used, as :func:`_nn_median` does).
+
+    Parameters
+    ----------
+    pts : ndarray, shape (M, 2)
+    is_query : ndarray of bool, shape (M,)
+        The windows' own points.
+    lo, inv, ncx, ncy, margin
+        The coarse cells (``floor((p - lo) * inv) + 1`` per axis, ``ncx x ncy`` of them) and the first margin
+        (scan units).
+
+    Returns
+    -------
+    float
+    """
+    query = pts[is_query]
+    # cell coordinates as the windows' cell ids were computed (a query outside its cell's range was aliased
+    # into a window by the id clipping: its neighbours are elsewhere)
+    fx = pts[:, 0] - lo[0]
+    fx *= inv
+    fy = pts[:, 1] - lo[1]
+    fy *= inv
+    qx, qy = np.floor(fx[is_query]), np.floor(fy[is_query])
+    if len(query) < 2 or not (qx.min() >= -1 and qx.max() < ncx - 1 and qy.min() >= -1 and qy.max() < ncy - 1):
+        return _nn_median(pts, query)
+    # distance to the nearest edge of the point's own cell, in cells
+    fx -= np.floor(fx)
+    fy -= np.floor(fy)
+    edge = np.minimum(np.minimum(fx, 1.0 - fx), np.minimum(fy, 1.0 - fy))
+    del fx, fy
+    span = max(float(np.ptp(pts[:, 0])), float(np.ptp(pts[:, 1])), 0.0)
+    d1 = None
+    todo = np.arange(len(query))
+    while len(todo):
+        if margin * inv > 0.25:  # most of the block: all of it
+            sub = slice(None)
+        else:
+            sub = is_query | (edge <= margin * inv * 1.01 + 1e-6)
+        # an unbalanced tree builds twice as fast; its nearest distances are the same
+        d = cKDTree(pts[sub], balanced_tree=False, compact_nodes=False).query(query[todo], k=2)[0][:, 1]
+        if (d == 0).any():
+            return _nn_median(pts, query)  # duplicates: merged over the whole block
+        if d1 is None:
+            d1 = d
+        else:
+            d1[todo] = d
+        if isinstance(sub, slice):
+            break
+        bad = d > margin
+        # a subset's nearest distance bounds the true one: the next margin holds the true neighbours
+        margin = float(d[bad].max()) if bad.any() else margin
+        todo = todo[bad]
+    spacing = float(np.median(d1))
+    if 0 < spacing <= 1e-9 * span:
+        return _nn_median(pts, query)  # points coinciding to rounding: as over the whole block
+    return spacing
 
 
 def _nn_median(pts, query):
@@ -240,7 +313,7 @@ def _raster(xy):
     from stages.detect.sampling import raster_lattice
 
     centre = np.median(_sample(xy, _SAMPLE), axis=0)
-    lattice = raster_lattice(xy - centre)
+    lattice = raster_lattice(xy, offset=centre)
     return None if lattice is None else (lattice[0], lattice[1] + centre[0], lattice[2] + centre[1])
 
 
@@ -277,19 +350,27 @@ def bin_heights(local, *, cell_size, aggregate="mean", grid_origin=None):
     if grid_origin is None:
         # one empty cell of margin all round: the outside is then connected around the scan
         grid_origin = np.array([np.floor(x0 / h) * h - h, np.floor(y0 / h) * h - h])
-    ix = ((x - grid_origin[0]) / h).astype(np.int64)
-    iy = ((y - grid_origin[1]) / h).astype(np.int64)
+    # in place: one temporary per axis
+    t = x - grid_origin[0]
+    t /= h
+    ix = t.astype(np.int64)
+    np.subtract(y, grid_origin[1], out=t)
+    t /= h
+    iy = t.astype(np.int64)
+    del t
     nx, ny = int(ix.max()) + 2, int(iy.max()) + 2
     if nx * ny > 400_000_000:
         raise ValueError(f"grid of {ny} x {nx} cells is too large; raise cell_size (now {h:g})")
-    point_cell = iy * nx + ix
+    point_cell = iy
+    point_cell *= nx
+    point_cell += ix
     del ix, iy
     size = nx * ny
     count = np.bincount(point_cell, minlength=size)
     known = count > 0
     s1 = np.bincount(point_cell, weights=z, minlength=size)
     mean = np.full(size, np.nan)
-    mean[known] = s1[known] / count[known]
+    np.divide(s1, count, out=mean, where=known)
     if aggregate == "mean":
         height = mean
     else:
@@ -424,4 +505,4 @@ class Project(Stage):
         return HeightField(frame=frame, grid_origin=grid_origin, cell_size=float(cell_size), height=height,
                            count=count, point_cell=point_cell, aggregate=self["aggregate"],
                            folded_fraction=folded_fraction(local), spacing=float(spacing), covered=covered,
-                           gridded=lattice is not None)
+                           gridded=lattice is not None, local_xy=local[:, :2])

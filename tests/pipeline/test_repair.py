@@ -213,6 +213,45 @@ def test_georeferenced_scan_fills_like_the_unshifted_one():
     assert np.allclose(za, zb, atol=1e-6)
 
 
+def test_holes_smaller_than_a_cell_are_filled_on_finer_cells():
+    # 64 holes 3.6 spacings across in a jittered grid, found by the sampling: 45 hold no empty cell of the
+    # 3-spacing grid (issue 14 measured 37 of 441 such holes getting points); each is cut in cells of 1.3 spacings
+    # and filled there, its new points at the ring's density
+    from scipy.spatial import cKDTree
+
+    from tests.stages.detect import clouds as synth
+
+    centres = [(20 + i * 30 + 0.3 * ((i * 7 + j * 3) % 5), 20 + j * 30 + 0.3 * ((i * 3 + j * 5) % 5))
+               for i in range(8) for j in range(8)]
+    shapes = [synth.Shape("disc", c, (1.8,)) for c in centres]
+    xy, _ = synth.jittered_grid(250, 250, shapes, seed=6, jitter=0.15)
+
+    def f(x, y):
+        return np.sin(x / 2.0) * np.cos(y / 2.5)
+
+    res = repair(Scan(points=np.c_[xy, f(*xy.T)]), method="fill.biharmonic", settings={"detect.gaps": "sampling"})
+    d = res.report["detection"]
+    assert (d["found"], d["below_cell"], d["below_cell_cut"]) == (64, 45, 45)
+    assert d["fine_cell"] == pytest.approx(res.report["frame"]["cell_size"] / 2)
+    holes = res.report["holes"]
+    assert len(holes) == 64 and all(h["status"] == "filled" and h["points_added"] >= 2 for h in holes)
+    new = res.scan.points[len(xy):]
+    centres = np.array([sh.center for sh in shapes])
+    dist, near = cKDTree(centres).query(new[:, :2])
+    assert dist.max() < 1.8 + 1.0  # no new point beyond a spacing from a true hole's rim
+    rmse = float(np.sqrt(np.mean((new[:, 2] - f(*new[:, :2].T)) ** 2)))
+    # the ring's plane (points within 2 spacings of the rim) at the same new points
+    tree, plane_err = cKDTree(xy), []
+    for k, c in enumerate(centres):
+        ring = tree.query_ball_point(c, 1.8 + 2.0)
+        coef, *_ = np.linalg.lstsq(np.c_[np.ones(len(ring)), xy[ring]], f(*xy[ring].T), rcond=None)
+        q = new[near == k, :2]
+        plane_err.append(coef[0] + q @ coef[1:] - f(*q.T))
+    plane = float(np.sqrt(np.mean(np.concatenate(plane_err) ** 2)))
+    # measured 0.081 against 0.265 for the plane
+    assert rmse < 0.12 < plane
+
+
 def test_a_raster_given_as_points_is_filled_on_its_own_grid():
     # matplotlib's Jacksboro DEM (real, 344 x 403 nodes) handed over as georeferenced points on its nodes, 500 m
     # apart, with a hole of 7 x 5 nodes: frame z, cells of one node, new points on the missing nodes

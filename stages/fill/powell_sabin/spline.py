@@ -524,9 +524,10 @@ class PSSpace:
         g = self.micro_gradients_at_vertices(coeffs, triangles)  # (T',6,3,2)
         idx = self._tri_index(triangles)
         bary, w = _subdivided_rule(order, subdiv)
-        gq = np.einsum("qa,tmad->tmqd", bary, g)
-        integrand = np.sqrt(1.0 + np.sum(gq**2, axis=-1))
-        return float(np.sum(self.micro_area[idx][..., None] * w * integrand))
+        # the gradient at the nodes by matrix products (einsum's loop was most of a large hole's area: 0.4 s)
+        gx, gy = bary @ g[..., 0, None], bary @ g[..., 1, None]  # (T', 6, Q, 1) each
+        integrand = np.sqrt(1.0 + gx[..., 0] ** 2 + gy[..., 0] ** 2)
+        return float(np.sum(self.micro_area[idx] * (integrand @ w)))
 
 
 def _subdivided_rule(order, subdiv):

@@ -57,15 +57,36 @@ def points_in_triangles(pts, tri, *, tol=1e-12):
     tri = np.asarray(tri, dtype=float).reshape(-1, 3, 2)
     if len(pts) == 0 or len(tri) == 0:
         return np.zeros(len(pts), dtype=bool)
-    A, B, C = tri[:, 0], tri[:, 1], tri[:, 2]
+    # only the (point, triangle) pairs whose point lies in the triangle's bounding box (points bucketed in a grid
+    # of about one triangle a bucket): every pair against every triangle was 0.3-0.9 s on a large hole's window
+    lo, hi = tri.min(axis=1), tri.max(axis=1)
+    size = float(np.median(np.max(hi - lo, axis=1)))
+    p0 = pts.min(axis=0)
+    size = size if size > 0 else float(np.ptp(pts, axis=0).max()) + 1.0
+    nb = (np.floor((pts.max(axis=0) - p0) / size).astype(np.int64) + 1)
+    bucket = np.floor((pts - p0) / size).astype(np.int64)
+    flat = bucket[:, 1] * nb[0] + bucket[:, 0]
+    order = np.argsort(flat, kind="stable")
+    starts = np.searchsorted(flat[order], np.arange(nb[0] * nb[1] + 1))
+    b_lo = np.clip(np.floor((lo - tol - p0) / size).astype(np.int64), 0, nb - 1)
+    b_hi = np.clip(np.floor((hi + tol - p0) / size).astype(np.int64), 0, nb - 1)
+    pair_t, pair_p = [], []
+    for dy in range(int((b_hi - b_lo)[:, 1].max()) + 1):
+        for dx in range(int((b_hi - b_lo)[:, 0].max()) + 1):
+            by, bx = b_lo[:, 1] + dy, b_lo[:, 0] + dx
+            ok = (by <= b_hi[:, 1]) & (bx <= b_hi[:, 0])
+            b = by[ok] * nb[0] + bx[ok]
+            n = starts[b + 1] - starts[b]
+            pair_t.append(np.repeat(np.flatnonzero(ok), n))
+            pair_p.append(order[np.repeat(starts[b] - np.cumsum(n) + n, n) + np.arange(n.sum())])
+    t, k = np.concatenate(pair_t), np.concatenate(pair_p)
+    A, B, C, p = tri[t, 0], tri[t, 1], tri[t, 2], pts[k]
     det = (B[:, 0] - A[:, 0]) * (C[:, 1] - A[:, 1]) - (C[:, 0] - A[:, 0]) * (B[:, 1] - A[:, 1])
+    l1 = ((B[:, 0] - p[:, 0]) * (C[:, 1] - p[:, 1]) - (C[:, 0] - p[:, 0]) * (B[:, 1] - p[:, 1])) / det
+    l2 = ((C[:, 0] - p[:, 0]) * (A[:, 1] - p[:, 1]) - (A[:, 0] - p[:, 0]) * (C[:, 1] - p[:, 1])) / det
+    l3 = 1.0 - l1 - l2
     inside = np.zeros(len(pts), dtype=bool)
-    for s in range(0, len(pts), 4096):
-        p = pts[s:s + 4096, None, :]
-        l1 = ((B[:, 0] - p[..., 0]) * (C[:, 1] - p[..., 1]) - (C[:, 0] - p[..., 0]) * (B[:, 1] - p[..., 1])) / det
-        l2 = ((C[:, 0] - p[..., 0]) * (A[:, 1] - p[..., 1]) - (A[:, 0] - p[..., 0]) * (C[:, 1] - p[..., 1])) / det
-        l3 = 1.0 - l1 - l2
-        inside[s:s + 4096] = np.any((l1 >= -tol) & (l2 >= -tol) & (l3 >= -tol), axis=1)
+    inside[k[(l1 >= -tol) & (l2 >= -tol) & (l3 >= -tol)]] = True
     return inside
 
 

@@ -6,7 +6,7 @@ import pytest
 from pipeline.registry import STAGES
 from pipeline.runner import inspect, resolve_pipeline
 from stages.base import StageError
-from stages.fill.auto import CANDIDATES, BlendSurface, FillAuto, pseudo_hole
+from stages.fill.auto import CANDIDATES, CV_STOP_FACTOR, BlendSurface, FillAuto, pseudo_hole
 from tests.conftest import make_scan
 
 
@@ -56,10 +56,12 @@ def _truth_rmse_of(found, surface, hole, f):
 # per case: the true surface, the candidate the truth prefers and the measured CV errors (biharmonic, rbf)
 PICK_CASES = {
     # smooth: true errors rbf 0.00051, biharmonic 0.00112 (ring quadric 0.00104, ring plane 0.0061, flat 0.022)
-    "found": (smooth, "rbf", {"biharmonic": 0.00181, "rbf": 0.00058}),
+    "found": (smooth, "rbf", {"biharmonic": 0.00184, "rbf": 0.00054}),
     # a bump at the rim: the RBF rings (true error 0.250), the biharmonic does not (0.0174). Neither beats the
-    # ring's plane (0.0057) or a flat fill (0.0128) here, so no accuracy bound: the test is the choice
-    "found_spike": (spike, "biharmonic", {"biharmonic": 0.00967, "rbf": 0.01937}),
+    # ring's plane (0.0057) or a flat fill (0.0128) here, so no accuracy bound: the test is the choice. Only the
+    # band problem sees the bump (biharmonic 0.0166, rbf 0.0335; the copies 0.0014-0.0018 against 0.0005-0.0006):
+    # its weight in the score (stages/fill/auto.py, BAND_WEIGHT) decides
+    "found_spike": (spike, "biharmonic", {"biharmonic": 0.00756, "rbf": 0.00853}),
 }
 
 
@@ -77,9 +79,12 @@ def test_picks_sensible_method_and_reports_candidates(request, case):
     assert p["reason"] == "cross-validation"
     assert set(p["cv_rmse"]) == {"biharmonic", "rbf"}
     for k, v in p["cv_rmse"].items():  # the measured values, not just their order
-        if v is None:  # stopped once it could not win: what it had reached is past the winner's whole score
-            v = p["cv_stopped"][k]["rmse_at_least"]
-            assert p["cv_rmse"][p["candidate"]] < v < 2 * cv[k], (k, v)
+        if v is None:  # stopped once it was too far behind the winner to catch up
+            st = p["cv_stopped"][k]
+            assert st["best"] == p["candidate"] and st["behind_by"] > 1.0 and st["problems"] < st["of"]
+            # it ran the band first, its weightiest problem (spike: 0.0335 against biharmonic's 0.0166 there)
+            assert st["problems"] == 1 and st["cv_rmse_so_far"] == patch.extra["auto_cv"][k][-1]
+            assert st["cv_rmse_so_far"] > 2 * patch.extra["auto_cv"][p["candidate"]][-1], (k, st)
         else:
             assert 0.5 * cv[k] < v < 2 * cv[k], (k, v)
     scores = {k: v for k, v in p["cv_rmse"].items() if v is not None}
@@ -136,7 +141,7 @@ def test_in_pipeline_report(found):
         if hole.cells <= 12:  # the small hole: no cross-validation
             assert p["reason"] == "tiny hole" and p["candidate"] == "biharmonic" and p["cv_rmse"] == {}
         else:  # the big one: the candidate of least CV error (measured: rbf 0.00058, biharmonic 0.0018, ...)
-            assert p["reason"] == "cross-validation" and len(p["cv_rmse"]) == 4
+            assert p["reason"] == "cross-validation" and len(p["cv_rmse"]) == len(CANDIDATES)
             scores = {k: v for k, v in p["cv_rmse"].items() if v is not None}
             assert p["candidate"] == min(scores, key=scores.get)
         name, opts = CANDIDATES[p["candidate"]]
@@ -157,11 +162,11 @@ def test_in_pipeline_report(found):
 
 @pytest.mark.parametrize("value, message", [
     ("best", "fill.auto: option 'candidates' must be \"auto\" or a non-empty list of "
-             "['biharmonic', 'powell_sabin', 'rbf', 'rbf_volume_auto'], got 'best'"),
+             "['biharmonic', 'kriging', 'plateau', 'powell_sabin', 'rbf', 'rbf_volume_auto'], got 'best'"),
     ([], "fill.auto: option 'candidates' must be \"auto\" or a non-empty list of "
-         "['biharmonic', 'powell_sabin', 'rbf', 'rbf_volume_auto'], got []"),
-    (["rbf", "kriging"], "fill.auto: option 'candidates': unknown candidate 'kriging' (choose from "
-                         "['biharmonic', 'powell_sabin', 'rbf', 'rbf_volume_auto'])"),
+         "['biharmonic', 'kriging', 'plateau', 'powell_sabin', 'rbf', 'rbf_volume_auto'], got []"),
+    (["rbf", "spline"], "fill.auto: option 'candidates': unknown candidate 'spline' (choose from "
+                        "['biharmonic', 'kriging', 'plateau', 'powell_sabin', 'rbf', 'rbf_volume_auto'])"),
 ])
 def test_invalid_candidates(value, message):
     with pytest.raises(StageError) as err:
@@ -233,8 +238,8 @@ def found_semisphere():
 
 
 # (fixture, candidates, the choice, whether powell_sabin (the expensive candidate) stops early): measured
-# cross-validation errors: ridge biharmonic 0.0070, powell_sabin 0.0047, rbf lower; semisphere biharmonic
-# 0.0087, powell_sabin >= 0.019 after its first problem
+# cross-validation scores: ridge biharmonic 0.0074, rbf 0.0024, powell_sabin 0.0038 (1.8x rbf's error on the band,
+# which it runs first); semisphere biharmonic 0.0023, powell_sabin 0.0058 (2.2x on the band)
 SCREEN_CASES = [
     ("found_ridge", ["biharmonic", "powell_sabin"], "powell_sabin", False),
     ("found_ridge", ["biharmonic", "rbf", "powell_sabin"], "rbf", True),
@@ -244,7 +249,7 @@ SCREEN_CASES = [
 
 @pytest.mark.parametrize("case, candidates, choice, stops", SCREEN_CASES)
 def test_screening_keeps_the_choice_and_skips_what_cannot_win(request, case, candidates, choice, stops):
-    """The cross-validation stops a candidate once its errors so far exceed a finished candidate's whole sum:
+    """The cross-validation stops a candidate once it is too far behind a finished one to catch up:
     the choice is the exhaustive one (every candidate on every problem), the expensive candidate runs all its
     problems where it wins and fewer where it cannot."""
     from stages.fill.auto import _problems
@@ -264,9 +269,9 @@ def test_screening_keeps_the_choice_and_skips_what_cannot_win(request, case, can
     if stops:
         st = p["cv_stopped"]["powell_sabin"]
         assert p["cv_rmse"]["powell_sabin"] is None and st["problems"] == len(ran) < st["of"] == len(problems)
-        # what it had reached is a lower bound of its whole score, already past the winner's
-        assert full[choice] < st["rmse_at_least"] <= full["powell_sabin"]
+        # too far behind the winner on the problems it ran to catch up, and indeed behind it in the end
+        assert st["best"] == choice and st["behind_by"] > CV_STOP_FACTOR ** 0.5
+        assert full[choice] < full["powell_sabin"]
     else:
         assert "powell_sabin" not in p.get("cv_stopped", {}) and len(ran) == len(problems)
         assert p["cv_rmse"]["powell_sabin"] == full["powell_sabin"]
-
