@@ -1,9 +1,10 @@
 """``scanmend repair`` on a 1 M-point synthetic scan with 5 holes: seconds per stage and peak memory; and
 fill.auto's cost per hole against the candidate it chooses.
 
-Target (issue 3): under 10 s end to end and under 2 GB on the 2-core machine. Runs the real command in a
-subprocess (so the figure includes start-up and every output file) and reads the per-stage timings from the
-report; peak memory is the child's maximum resident set size.
+Target (issue 3): under 10 s end to end and under 2 GB on the 2-core machine, on a jittered grid and (issue 14) on
+random and scanline clouds (``--sampling``). Runs the real command in a subprocess (so the figure includes start-up
+and every output file) and reads the per-stage timings from the report; peak memory is the child's maximum
+resident set size (one child per cloud).
 
 fill.auto's cost (issue 15; target: at most 3x its chosen candidate's fill plus 0.5 s a hole): on every
 cross-validated hole of the sample scans and of the fidelity suite's cases (``fidelity.py``'s holes, cut and
@@ -30,7 +31,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_heightfield import synthetic  # noqa: E402
+from bench_heightfield import cloud  # noqa: E402
 from results_md import write_before_marker, write_from_marker  # noqa: E402
 from stages.load import write_points_ply  # noqa: E402
 
@@ -129,13 +130,16 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", default="1e6")
     ap.add_argument("--method", default="fill.biharmonic")
+    ap.add_argument("--sampling", default="grid,random,scanlines", help="comma-separated: grid, random, scanlines")
     ap.add_argument("--skip-repair", action="store_true", help="only fill.auto's cost")
     ap.add_argument("--skip-auto", action="store_true", help="only the 1 M-point repair")
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args()
     # each part rewrites its own section of the results file and keeps the other's
     if not args.skip_repair:
-        lines = ["# `scanmend repair` (`benchmarks/bench_repair.py`)", ""] + repair_1m(args)
+        lines = ["# `scanmend repair` (`benchmarks/bench_repair.py`)", ""]
+        for sampling in args.sampling.split(","):
+            lines += repair_1m(args, sampling)
         write_before_marker(str(args.out), lines, AUTO_MARKER)
         print("\n".join(lines))
     if not args.skip_auto:
@@ -144,23 +148,33 @@ def main():
         print("\n".join(lines))
 
 
-def repair_1m(args):
+# the command in a child of its own, which reports its own peak resident set (RUSAGE_CHILDREN is the largest
+# child's so far, not this one's)
+_RUN = ("import resource, sys\n"
+        "from pipeline.cli import main\n"
+        "try:\n"
+        "    main(sys.argv[1:], standalone_mode=False)\n"
+        "finally:\n"
+        "    print('PEAK_KB', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)\n")
+
+
+def repair_1m(args, sampling):
     n = int(float(args.points))
-    scanmend = Path(sys.executable).parent / "scanmend"
     with tempfile.TemporaryDirectory() as tmp:
-        src = write_points_ply(Path(tmp) / "terrain.ply", synthetic(n, holes=5))
+        src = write_points_ply(Path(tmp) / "terrain.ply", cloud(n, sampling))
         t0 = time.perf_counter()
-        proc = subprocess.run([str(scanmend), "repair", str(src), "-o", f"{tmp}/out", "--method", args.method,
-                               "-q"], capture_output=True, text=True)
+        proc = subprocess.run([sys.executable, "-c", _RUN, "repair", str(src), "-o", f"{tmp}/out", "--method",
+                               args.method, "-q"], capture_output=True, text=True)
         wall = time.perf_counter() - t0
         if proc.returncode != 0:
             sys.exit(proc.stderr)
-        peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+        peak_mb = int(proc.stderr.rsplit("PEAK_KB", 1)[1].split()[0]) / 1024
         report = json.loads((Path(tmp) / "out" / "terrain.report.json").read_text())
     t = report["timings"]
-    L = ["## 1 M points", "",
+    d = report["detection"]
+    L = [f"## 1 M points, {sampling}", "",
          f"points {report['points_in']:,} (+{report['points_added']:,}), holes {len(report['holes'])}, "
-         f"method {args.method}, load average {os.getloadavg()[0]:.2f} after the run", "",
+         f"detection {d.get('gaps')}, method {args.method}, load average {os.getloadavg()[0]:.2f} after the run", "",
          "| stage | seconds |", "|---|---|"]
     L += [f"| {k} | {v:.2f} |" for k, v in t.items()]
     L += [f"| wall (command, with start-up and export) | {wall:.2f} |", "", f"peak RSS {peak_mb:.0f} MB", ""]

@@ -1,6 +1,7 @@
 """Robustness at scale (issue 9): a 10 M-point scan through ``scanmend repair``, and 5 000 tiny holes in one scan.
 
-* ``--points 1e7``: a jittered-grid terrain with 5 disc holes, written as binary PLY, repaired by the real command
+* ``--points 1e7``: a jittered-grid terrain with 5 disc holes (``--sampling random`` or ``scanlines``: the
+  clouds of ``bench_detect.py`` over the same terrain), written as binary PLY, repaired by the real command
   in a subprocess; wall seconds, per-stage seconds from the report, the child's peak resident memory, and
   Shewchuk's Triangle alone on the same points (the floor of the stitch's whole-cloud Delaunay).
 * ``--tiny 5000``: ``tests/data/make_bad_corpus.tiny_holes(5000)`` repaired in process; per-stage seconds and
@@ -30,7 +31,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_heightfield import synthetic  # noqa: E402
+from bench_heightfield import cloud  # noqa: E402
 from results_md import write_before_marker  # noqa: E402
 
 OUT = ROOT / "benchmarks" / "results" / "robustness.md"
@@ -64,14 +65,14 @@ def _loadavg():
     return os.getloadavg()[0]
 
 
-def big_scan(n, preview, triangle_alone=True):
+def big_scan(n, preview, triangle_alone=True, sampling="grid"):
     from stages.load import write_points_ply
 
     scanmend = Path(sys.executable).parent / "scanmend"
     load0 = _loadavg()
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        pts = synthetic(n, holes=5)
+        pts = cloud(n, sampling)
         src = write_points_ply(Path(tmp) / "big.ply", pts)
         t_write = time.perf_counter() - t0
         cmd = [str(scanmend), "repair", str(src), "-o", f"{tmp}/out", "-q", "--method", "fill.biharmonic"]
@@ -97,7 +98,7 @@ def big_scan(n, preview, triangle_alone=True):
         t_tri = time.perf_counter() - t0
         del xy
     del pts
-    r = {"requested": n, "report": report, "wall": wall, "cpu": cpu, "peak_mb": peak_mb, "size_mb": size_mb,
+    r = {"requested": n, "sampling": sampling, "report": report, "wall": wall, "cpu": cpu, "peak_mb": peak_mb, "size_mb": size_mb,
          "t_write": t_write,
          "preview": preview, "t_triangle": t_tri, "load": (load0, _loadavg())}
     print(f"{report['points_in']:,} points (+{report['points_added']:,}), {len(report['holes'])} holes: wall "
@@ -146,6 +147,11 @@ def profile_fill(count):
     return {"count": count, "total": total, "parts": parts}
 
 
+_SAMPLING = {"grid": "A jittered-grid terrain with 5 disc holes",
+             "random": "A Poisson-random cloud over a terrain, 4 holes (bench_detect.py's)",
+             "scanlines": "Two swaths of scanlines over a terrain, 3 holes (bench_detect.py's)"}
+
+
 def _npoints(n):
     return f"{n / 1e6:g} M" if n >= 1e6 else f"{n:,}"
 
@@ -190,8 +196,10 @@ def markdown(t, p, b):
         rep = b["report"]
         tm = rep["timings"]
         arg = f"{b['requested']:.0e}".replace("e+0", "e")
-        L += [f"## {_npoints(b['requested'])} points: `benchmarks/bench_robustness.py --points {arg} --tiny 0`", "",
-              f"A jittered-grid terrain with 5 disc holes: {rep['points_in']:,} points, written as binary PLY "
+        opt = "" if b["sampling"] == "grid" else f" --sampling {b['sampling']}"
+        L += [f"## {_npoints(b['requested'])} points: `benchmarks/bench_robustness.py --points {arg} --tiny 0{opt}`",
+              "",
+              f"{_SAMPLING[b['sampling']]}: {rep['points_in']:,} points, written as binary PLY "
               f"({b['size_mb']:.0f} MB, in {b['t_write']:.1f} s), repaired by `scanmend repair --method fill.biharmonic"
               + ("" if b["preview"] else " --set export.preview=false") + "` in a subprocess: "
               f"{len(rep['holes'])} holes, statuses {sorted({h['status'] for h in rep['holes']})}, "
@@ -220,6 +228,8 @@ def main():
     ap.add_argument("--tiny", type=int, default=5000, help="0 to skip the tiny holes")
     ap.add_argument("--profile", type=int, default=500, help="holes of the profiled fill (0: skip)")
     ap.add_argument("--preview", action="store_true", help="also render the preview of the big scan")
+    ap.add_argument("--sampling", default="grid", choices=("grid", "random", "scanlines"),
+                    help="how the big scan is sampled")
     ap.add_argument("--no-triangle", action="store_true", help="skip timing Triangle alone on the big scan")
     ap.add_argument("--no-write", action="store_true", help=f"print only, leave {OUT.name} alone")
     ap.add_argument("--out", type=Path, default=OUT)
@@ -227,7 +237,7 @@ def main():
     t = tiny(args.tiny) if args.tiny else None
     p = profile_fill(args.profile) if args.profile else None
     n = int(float(args.points))
-    b = big_scan(n, args.preview, triangle_alone=not args.no_triangle) if n else None
+    b = big_scan(n, args.preview, triangle_alone=not args.no_triangle, sampling=args.sampling) if n else None
     lines = markdown(t, p, b)
     print("\n".join(lines))
     if not args.no_write:
