@@ -22,7 +22,6 @@ from stages.detect import Detect  # noqa: E402
 from stages.load import Load  # noqa: E402
 from stages.project import Project  # noqa: E402
 from stages.load import write_points_ply  # noqa: E402
-from stages.types import Scan  # noqa: E402
 
 
 def synthetic(n, *, holes=5, seed=0):

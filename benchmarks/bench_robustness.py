@@ -98,9 +98,8 @@ def big_scan(n, preview, triangle_alone=True, sampling="grid"):
         t_tri = time.perf_counter() - t0
         del xy
     del pts
-    r = {"requested": n, "sampling": sampling, "report": report, "wall": wall, "cpu": cpu, "peak_mb": peak_mb, "size_mb": size_mb,
-         "t_write": t_write,
-         "preview": preview, "t_triangle": t_tri, "load": (load0, _loadavg())}
+    r = {"requested": n, "sampling": sampling, "report": report, "wall": wall, "cpu": cpu, "peak_mb": peak_mb,
+         "size_mb": size_mb, "t_write": t_write, "preview": preview, "t_triangle": t_tri, "load": (load0, _loadavg())}
     print(f"{report['points_in']:,} points (+{report['points_added']:,}), {len(report['holes'])} holes: wall "
           f"{wall:.2f} s, CPU {cpu:.2f} s, peak {peak_mb:.0f} MB, timings {report['timings']}, Triangle alone "
           f"{t_tri} s", flush=True)
