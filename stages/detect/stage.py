@@ -134,7 +134,8 @@ def _numbered(ids, n):
 
 
 #: the finer grid of holes smaller than a cell: cells of about this many median spacings (1.5: a jittered grid's
-#: or a Poisson cloud's cells mostly hold a point, and a hole 3 spacings across holds an empty one)
+#: cells of that size mostly hold a point, and a hole 3 spacings across holds an empty one; on random sampling
+#: more of them are empty, unknowns of the window that the fills inpaint with the hole)
 FINE_SPACINGS = 1.5
 
 
