@@ -9,9 +9,10 @@ has no point nearby (the real rim cells are only partly covered; a grid-aligned 
 Every candidate fills every problem through its own ``fill`` (the same code that fills the real hole) on a copy of
 the height field without the held-out data; its error on a problem is the RMSE of its residuals at the held-out
 raw points, averaged per cell (that shrinks the sampling noise).  The candidate with the lowest geometric mean of
-these errors over the problems fills the real hole (each problem counts as a factor: a quadratic mean let the one
-problem where every candidate errs most decide, a copy over a depth edge of a disparity map, say, and chose a
-smooth fill 2.5x worse than the edge-following one the other problems preferred); if it raises there, the next best
+these errors over the problems, the band weighing twice the copies together (``BAND_WEIGHT``), fills the real hole
+(each problem counts as a factor: a quadratic mean let the one problem where every candidate errs most decide, a
+copy over a depth edge of a disparity map, say, and chose a smooth fill 3.3-3.8x worse than the edge-following one
+the other problems preferred); if it raises there, the next best
 does (status ``fallback``, the failure in ``reason``).  Candidates run cheapest first, and one stops once it is
 behind the best finished candidate, on the problems both ran, by more than ``CV_STOP_FACTOR`` for every problem it
 has still to run (issue 15; ``benchmarks/README.md``, "fill.auto's cost").  Holes of at most
@@ -328,8 +329,9 @@ _CV_COST = {"biharmonic": 0, "plateau": 1, "rbf": 2, "kriging": 3, "rbf_volume_a
 
 #: a candidate stops once it is behind the best finished one, on the problems both have run, by more than this factor
 #: for each problem it has still to run (geometric means): to win it would have to beat that candidate by more than
-#: this factor on every remaining problem. Simulated on the 25 fidelity holes' full cross-validations, 2, 3, 4 and 8
-#: all keep every choice of running every candidate on every problem (2 saves 15 % of the fills)
+#: this factor on every remaining problem. Simulated on the 25 fidelity holes' full cross-validations (the band
+#: first), factors 1.5 to 4 all keep every choice of running every candidate on every problem; 2 runs 295 of the 438
+#: fills
 CV_STOP_FACTOR = 2.0
 _TINY = 1e-300  # an exact refit (error 0) as a finite log
 
