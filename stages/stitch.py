@@ -577,8 +577,18 @@ def _stitch_sites(stitch, scan: Scan, sites, patches) -> Stitched:
     faces = [np.asarray(scan.faces, dtype=np.int64)]
     new_pts, new_normals, new_values, per_hole = [], [], [], {}
     values = [a.reshape(n_in, -1) for a in (scan.colors, scan.intensity) if a is not None]
-    offset = n_in
     tree = original = None
+
+    def join(site, pts, tri, normals, new_vals):
+        """Add a patch that passed its checks: new points ``pts`` (K, 3) after every point so far, faces ``tri``
+        indexing the rim's vertices then the new points, their normals and (with attributes) values."""
+        ids = np.r_[site.rim_faces, n_in + sum(len(p) for p in new_pts) + np.arange(len(pts))]
+        faces.append(ids[tri])
+        new_pts.append(pts)
+        new_normals.append(normals)
+        if values:
+            new_values.append(new_vals)
+
     if sites:
         from .project.local_frames import weld
 
@@ -600,16 +610,13 @@ def _stitch_sites(stitch, scan: Scan, sites, patches) -> Stitched:
             if why:
                 per_hole[site.id] = {"points_added": 0, "note": f"its 3D fairing would {why}; left open"}
                 continue
-            ids = np.r_[site.rim_faces, offset + np.arange(len(inner))]
-            faces.append(ids[tri])
-            new_pts.append(inner)
             n_fair = _vertex_normals(np.r_[rim_scan, inner], tri)[len(rim_scan):]
             facing = n_fair.mean(axis=0) if len(n_fair) else np.zeros(3)
-            new_normals.append(_as_scan_normals(scan, site.rim, n_fair, facing))
+            near_vals = None
             if values:
                 near = site.rim[cKDTree(rim_scan).query(inner)[1]] if len(inner) else np.zeros(0, dtype=np.int64)
-                new_values.append(np.hstack([v[near] for v in values]))
-            offset += len(inner)
+                near_vals = np.hstack([v[near] for v in values])
+            join(site, inner, tri, _as_scan_normals(scan, site.rim, n_fair, facing), near_vals)
             per_hole[site.id] = {"points_added": int(len(inner)), "faces_added": int(len(tri)),
                                  "rim_vertices": int(len(site.rim)), "fair": True,
                                  "note": "closed by 3D fairing of a disc patch, without the fill's targets"}
@@ -660,17 +667,15 @@ def _stitch_sites(stitch, scan: Scan, sites, patches) -> Stitched:
         if why:
             per_hole[site.id] = {"points_added": 0, "note": f"the patch would {why}; left open"}
             continue
-        ids = np.r_[site.rim_faces, offset + np.arange(len(xy))]
-        faces.append(ids[tri])
-        new_pts.append(patch_pts)
-        new_normals.append(_as_scan_normals(scan, site.rim, _graph_normals(g, frame), frame.normal))
+        patch_vals = None
         if values and len(xy):
             sub_values = np.hstack([v[site.indices] for v in values])
-            new_values.append(Stitch._ring_attributes(site.scan, site.field, [site.hole], local,
-                                                      np.full(len(xy), site.hole.id), sub_values))
+            patch_vals = Stitch._ring_attributes(site.scan, site.field, [site.hole], local,
+                                                 np.full(len(xy), site.hole.id), sub_values)
         elif values:
-            new_values.append(np.zeros((0, sum(v.shape[1] for v in values))))
-        offset += len(xy)
+            patch_vals = np.zeros((0, sum(v.shape[1] for v in values)))
+        join(site, patch_pts, tri, _as_scan_normals(scan, site.rim, _graph_normals(g, frame), frame.normal),
+             patch_vals)
         per_hole[site.id] = {"points_added": int(len(xy)), "note": note, "faces_added": int(len(tri)),
                              "rim_vertices": int(m)}
     added = np.concatenate(new_pts) if new_pts else np.zeros((0, 3))
