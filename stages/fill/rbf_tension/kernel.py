@@ -497,30 +497,35 @@ _BLAS_LOCAL = None
 
 
 def _blas_set_local_threads(n):
-    """Set numpy's OpenBLAS thread count for the *calling thread only*; returns the previous value or None.
+    """Set the OpenBLAS thread count of the *calling thread only*, in every OpenBLAS the process uses (numpy's and
+    scipy's are separate libraries: scipy.linalg's factorisations, kriging's say, ran on scipy's two threads while
+    numpy's were held to one, so a fill's last bits depended on how the process was started); returns the previous
+    counts (pass them back to restore) or None.
 
-    Uses ``openblas_set_num_threads_local`` (OpenBLAS >= 0.3.27) of the library numpy loaded, found in
-    ``/proc/self/maps``; a no-op elsewhere. Needed because OpenBLAS's own threads busy-wait: on a loaded machine
-    122 multi-threaded 8192 x 106 rank updates took 3.7 s against 0.33 s single-threaded.
+    ``n``: a count for every library, or what an earlier call returned. Uses ``openblas_set_num_threads_local``
+    (OpenBLAS >= 0.3.27) of each library found in ``/proc/self/maps`` (scipy.linalg imported first, so that its
+    library is loaded); a no-op elsewhere. Needed because OpenBLAS's own threads busy-wait: on a loaded machine 122
+    multi-threaded 8192 x 106 rank updates took 3.7 s against 0.33 s single-threaded.
     """
     global _BLAS_LOCAL
     if _BLAS_LOCAL is None:
-        _BLAS_LOCAL = False
+        _BLAS_LOCAL = []
         try:
             import ctypes
 
+            import scipy.linalg  # noqa: F401  (loads scipy's OpenBLAS)
+
             with open("/proc/self/maps") as fh:
                 libs = {ln.split()[-1] for ln in fh if "openblas" in ln and ".so" in ln}
-            for path in sorted(libs, key=lambda p: "openblas64" not in p):  # numpy's 64-bit-int build first
-                lib = ctypes.CDLL(path)
-                fn = getattr(lib, "openblas_set_num_threads_local", None)
+            for path in sorted(libs):
+                fn = getattr(ctypes.CDLL(path), "openblas_set_num_threads_local", None)
                 if fn is not None:
                     fn.restype = ctypes.c_int
                     fn.argtypes = [ctypes.c_int]
-                    _BLAS_LOCAL = fn
-                    break
+                    _BLAS_LOCAL.append(fn)
         except (OSError, AttributeError):
-            _BLAS_LOCAL = False
+            _BLAS_LOCAL = []
     if not _BLAS_LOCAL:
         return None
-    return int(_BLAS_LOCAL(int(n)))
+    counts = [n] * len(_BLAS_LOCAL) if np.isscalar(n) else list(n)
+    return [int(fn(int(c))) for fn, c in zip(_BLAS_LOCAL, counts)]
