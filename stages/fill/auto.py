@@ -6,7 +6,7 @@ the local character of the scan; scaled down when no full-size copy fits), and a
 a quarter of its radius (1-6 cells of its ring), held out point by point.  Copies empty what the real hole
 empties: the copied cells, and the points of the cells around them that fall, translated back, where the real ring
 has no point nearby (the real rim cells are only partly covered; a grid-aligned copy would flatter grid methods).
-Every candidate fills every problem through its own ``fill`` (the same code that fills the real hole) on a copy of
+Every candidate fills every problem through its own ``fill_surface`` (the code that fills the real hole) on a copy of
 the height field without the held-out data; its error on a problem is the RMSE of its residuals at the held-out
 raw points, averaged per cell (that shrinks the sampling noise).  The candidate with the lowest geometric mean of
 these errors over the problems, the band weighing twice the copies together (``BAND_WEIGHT``), fills the real hole
@@ -329,10 +329,10 @@ _CV_COST = {"biharmonic": 0, "plateau": 1, "rbf": 2, "kriging": 3, "rbf_volume_a
 
 #: a candidate stops once it is behind the best finished one, on the problems both have run, by more than this factor
 #: for each problem it has still to run (geometric means): to win it would have to beat that candidate by more than
-#: this factor on every remaining problem. Simulated on the 25 fidelity holes' full cross-validations (the band
-#: first), factors 1.5 to 4 all keep every choice of running every candidate on every problem; 2 runs 295 of the 438
-#: fills
-CV_STOP_FACTOR = 2.0
+#: this factor on every remaining problem. Simulated on full cross-validations (every candidate on every problem) of
+#: the 79 holes of the sample scans and the fidelity suite (the band first): factors 1.25 to 4 keep every choice,
+#: 1.15 changes one (a disparity hole to a fill whose score is 26 % worse); 1.5 runs 894 of the 1 332 fills, 2 ran 952
+CV_STOP_FACTOR = 1.5
 _TINY = 1e-300  # an exact refit (error 0) as a finite log
 
 #: the band problem's weight in a score, per copy of the hole: the band is the hole's own surroundings, where a
@@ -458,8 +458,8 @@ class FillAuto(FillStage):
                 held[j] = (field.frame.to_local(scan.points[idx]), cell, n_cell)
             pts, cell, n_cell = held[j]
             try:
-                p = stage.fill(scan, masked, ph)
-                e = np.bincount(cell, weights=p.surface(pts[:, :2]) - pts[:, 2]) / n_cell
+                surface = stage.fill_surface(scan, masked, ph)
+                e = np.bincount(cell, weights=surface(pts[:, :2]) - pts[:, 2]) / n_cell
                 r = float(np.sqrt(np.mean(e * e)))
             except Exception:  # a candidate that fails on a problem loses it
                 return float("inf"), None
@@ -479,9 +479,9 @@ class FillAuto(FillStage):
         for key in sorted(stages, key=lambda k: _CV_COST.get(k, len(_CV_COST))):
             stage, total, behind = stages[key], 0.0, 0.0
             # the band first (most of the score: a rival far behind there stops before its copies; simulated on the
-            # 25 fidelity holes' full cross-validations, 295 of 438 fills against 361 copies first, the same
-            # choices), then where the best so far errs most for the cost (cells squared: a Powell-Sabin fill's
-            # cost grows faster than its cells)
+            # 25 fidelity holes' full cross-validations at a stop factor of 2, 295 of 438 fills against 361 copies
+            # first, the same choices), then where the best so far errs most for the cost (cells squared: a
+            # Powell-Sabin fill's cost grows faster than its cells)
             order = usable if best is None else sorted(
                 usable, key=lambda j: (-weights[j], -errors[best][j] ** 2 / max(problems[j][0].cells, 1) ** 2))
             left = sum(weights[j] for j in usable)  # weight of the problems still to run

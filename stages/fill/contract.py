@@ -93,6 +93,11 @@ class FillStage(Stage):
     def fill(self, scan: Scan, field: HeightField, hole: Hole) -> Patch:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def fill_surface(self, scan: Scan, field: HeightField, hole: Hole):
+        """The surface :meth:`fill` gives, alone: what fill.auto's held-out problems read. A stage whose patch
+        carries figures that cost time of their own (fill.powell_sabin's graph area) leaves them out here."""
+        return self.fill(scan, field, hole).surface
+
     def run(self, scan: Scan, field: HeightField, hole: Hole) -> Patch:
         """:meth:`fill`, checked, timed, with the fallback, on one BLAS thread: a hole's systems are small and
         OpenBLAS's threads spin (every candidate on the sample scans' 12 cross-validated holes, shared 2-core

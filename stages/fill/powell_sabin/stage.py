@@ -136,6 +136,23 @@ class FillPowellSabin(FillStage):
             raise self.error("option 'elevation' needs 'area' (it sets the control nets of the area constraint)")
 
     def fill(self, scan, field, hole):
+        surface, info = self._fit(scan, field, hole)
+        h, w = hole.mask.shape
+        origin = hole.window_origin(field)
+        iy, ix = np.mgrid[0:h, 0:w]
+        centres = np.c_[origin[0] + (ix.ravel() + 0.5) * field.cell_size, origin[1] + (iy.ravel() + 0.5) * field.cell_size]
+        in_h = points_in_triangles(centres, info["hole_triangles"]).reshape(h, w)
+        mask = hole.mask | in_h
+        params = {**dict(self.values), **info["params"]}
+        params["curvature_used"] = len(info.get("target", {}).get("curvature", []))
+        return self.make_patch(field, hole, surface, mask=mask, params=params, target=info["target"],
+                               achieved=info["achieved"], reason=info["note"] or None)
+
+    def fill_surface(self, scan, field, hole):
+        # without the graph area over H*, a report figure (about 40 % of an unconstrained fill)
+        return self._fit(scan, field, hole, measure_area=False)[0]
+
+    def _fit(self, scan, field, hole, *, measure_area=True):
         ring = ring_points(scan, field, hole)
         region = hole_region(field, hole)
         curv = None
@@ -147,15 +164,6 @@ class FillPowellSabin(FillStage):
         surface, info = fill_hole_ps(ring[:, :2], ring[:, 2], region, m=self["m"], tau=tuple(self["tau"]),
                                      lambda0=self["lambda0"], area=self["area"], elevation=self["elevation"],
                                      curvature=curv, solver=self["solver"], mu=self["mu"],
-                                     max_iter=self["max_iter"], curvature_outside="ignore")
-        surface = PatchSurface(surface.result, surface.origin, surface.scale, surface.z0)
-        h, w = hole.mask.shape
-        origin = hole.window_origin(field)
-        iy, ix = np.mgrid[0:h, 0:w]
-        centres = np.c_[origin[0] + (ix.ravel() + 0.5) * field.cell_size, origin[1] + (iy.ravel() + 0.5) * field.cell_size]
-        in_h = points_in_triangles(centres, info["hole_triangles"]).reshape(h, w)
-        mask = hole.mask | in_h
-        params = {**dict(self.values), **info["params"]}
-        params["curvature_used"] = len(info.get("target", {}).get("curvature", []))
-        return self.make_patch(field, hole, surface, mask=mask, params=params, target=info["target"],
-                               achieved=info["achieved"], reason=info["note"] or None)
+                                     max_iter=self["max_iter"], curvature_outside="ignore",
+                                     measure_area=measure_area)
+        return PatchSurface(surface.result, surface.origin, surface.scale, surface.z0), info

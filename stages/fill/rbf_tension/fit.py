@@ -610,6 +610,17 @@ def fill_hole_rbf(ring_xy, ring_z, region, *, centers="auto", tau="auto", smooth
     def lam(mu1, mu2, m):
         return (m * mu0 / area**2, m * mu1, m * mu2 * L**2)
 
+    made = {}  # tau -> (basis, G1, G2, hole moments or None): built once, for the folds and the final fit
+
+    def prepared(tn, *, moments):
+        basis, G1, G2, w = made.get(tn) or (_Basis(cen_n, tn, "reduced", frame.extent), None, None, None)
+        if G1 is None:
+            G1, G2 = _gram(basis)
+        if w is None and moments:  # the volume term's moments; without a volume only the final fit reports them
+            w = _hole_moments(basis, frame, region)
+        made[tn] = (basis, G1, G2, w)
+        return made[tn]
+
     # cross-validation (only over candidates that differ); prefactorised per tau
     cv = {"folds": 0, "candidates": []}
     best = (taus[0], mus[0])
@@ -623,9 +634,7 @@ def fill_hole_rbf(ring_xy, ring_z, region, *, centers="auto", tau="auto", smooth
         cv["folds"] = n_folds
         best_err = np.inf
         for tn in taus:
-            basis = _Basis(cen_n, tn, "reduced", frame.extent)
-            G1, G2 = _gram(basis)
-            w = _hole_moments(basis, frame, region)
+            basis, G1, G2, w = prepared(tn, moments=Vn is not None)
             explicit = M * basis.n <= _CV_DENSE_ELEMS
             if explicit:  # small ring: keep P, residuals computed directly
                 P = basis.values(frame.to_n(ring_xy))
@@ -665,11 +674,10 @@ def fill_hole_rbf(ring_xy, ring_z, region, *, centers="auto", tau="auto", smooth
 
     # final fit on all ring points, in the caller's units (z shifted by its median for accuracy)
     lam_final = lam(mu1, mu2, M)
-    basis = _Basis(cen_n, tn, "reduced", frame.extent)
-    G1, G2 = _gram(basis)
+    basis, G1, G2, _ = prepared(tn, moments=False)
     PtP, Ptz = _assemble_data(basis, frame, ring_xy, ring_z - zc)
     _check_unisolvent(PtP, M)
-    w = _hole_moments(basis, frame, region)
+    w = prepared(tn, moments=True)[3]
     Vs = None if V is None else V - zc * area
     surf = _solve_fit(basis, frame, PtP, Ptz, G1, G2, w, lam_final, Vs, z_offset=zc, centers=cen, tau=tn / L,
                       domain=dom, kernel="reduced")

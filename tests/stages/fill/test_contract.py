@@ -166,3 +166,16 @@ def test_centre_heights_option(case):
     with pytest.raises(StageError, match=r"^fill.biharmonic: option 'centre_heights' must be true or false, "
                                          r"got 'yes'$"):
         FillBiharmonic(centre_heights="yes")
+
+
+@pytest.mark.parametrize("stage_name", sorted(n for n in __import__("pipeline.registry", fromlist=["STAGES"]).STAGES
+                                              if n.startswith("fill.") and n != "fill.auto"))
+def test_fill_surface_is_the_fills_surface(case, stage_name):
+    """fill.auto's held-out problems read ``fill_surface``: the very surface ``fill`` gives, bit for bit (a stage
+    may leave report figures out there, never change the fill)."""
+    from pipeline.registry import STAGES
+
+    scan, field, hole = case
+    stage = STAGES[stage_name]()
+    xy = hole_region(field, hole).cell_centers
+    assert np.array_equal(stage.fill_surface(scan, field, hole)(xy), stage.fill(scan, field, hole).surface(xy))

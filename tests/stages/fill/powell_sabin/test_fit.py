@@ -351,6 +351,9 @@ def test_fill_hole_ps_synthetic_surface():
 
     a_true = integrate_over_triangles(dens, tri, order=8)
     assert abs(info["achieved"]["area_hstar"] - a_true) < 5e-3 * a_true
+    # without the area measure (fill.auto's held-out problems): the same patch, no area in the report
+    bare, bare_info = fill_hole_ps(ring_xy, ring_z, region, measure_area=False)
+    assert np.array_equal(bare(hole_centres), surface(hole_centres)) and bare_info["achieved"] == {}
 
 
 def test_fill_hole_ps_scale_equivariant():
