@@ -15,12 +15,14 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
+from stages.fill.fair import faces_near
 from stages.project.local_frames import (edge_graph, face_normals, local_frame, mesh_hole_loops, pca_normals,
                                          sheet_graph, surface_neighbourhood, weld)
 from stages.project.stage import frame_from_normal
 from stages.types import HeightField, Hole, Scan
 
-__all__ = ["Site", "find_sites", "find_cloud_sites", "wants_local_frames", "MIN_RADIUS_EDGES", "CLOUD_FOLDED"]
+__all__ = ["Site", "find_sites", "find_cloud_sites", "wants_local_frames", "choose_fairing", "MIN_RADIUS_EDGES",
+           "CLOUD_FOLDED"]
 
 # a cloud's folded cells: a closed object's two sheets fold most of them (the sample bunny as a cloud: 67 %, a
 # sphere: 88 %), a range image's depth steps some (the sample disparity map: 11 %), which one frame serves well
@@ -54,8 +56,13 @@ class Site:
         with its rim alone) or when the site is skipped.
     skip_reason : str or None
     fair_faces : ndarray, shape (F, 3), int64, or None
-        For a closed loop that is a height field in no frame: the (welded) faces around its rim, from which the
-        stitch can close it by 3D fairing instead.
+        The (welded) faces around the rim, from which the stitch can close the loop by 3D fairing: for a loop that
+        is a height field in no frame, and for a mesh hole with a height field (see :func:`choose_fairing`).
+    fair_reason, fair_cv : str or None, dict or None
+        Set by :func:`choose_fairing` when 3D fairing re-fills the known surface next to the hole better than its
+        fill: why, and the two errors.
+    rim_tilt : float or None
+        Mean angle (degrees) of the rim's faces to the frame, for a hole with a height field.
     """
 
     id: int
@@ -67,6 +74,9 @@ class Site:
     hole: Hole | None
     skip_reason: str | None = None
     fair_faces: np.ndarray | None = None
+    fair_reason: str | None = None
+    fair_cv: dict | None = None
+    rim_tilt: float | None = None
 
 
 def wants_local_frames(project, scan: Scan, field: HeightField, folded_warn: float) -> tuple[bool, str]:
@@ -164,7 +174,7 @@ def find_sites(scan: Scan, project, detect) -> tuple[list[Site], int]:
         frame, keep, reason = local_frame(points, sub, rim)
         if frame is None:
             sites.append(Site(**dict(empty, indices=idx, rim_faces=rim_original(rim)),
-                              skip_reason=reason, fair_faces=_faces_near(sub, rim, rings=2)))
+                              skip_reason=reason, fair_faces=faces_near(sub, rim, rings=2)))
             continue
         sub = sub[keep]
         idx = np.unique(sub)
@@ -175,7 +185,7 @@ def find_sites(scan: Scan, project, detect) -> tuple[list[Site], int]:
             sites.append(Site(**dict(empty, indices=idx, rim_faces=rim_original(rim)),
                               skip_reason=f"steep in its own frame (rim faces tilted {tilt:.0f} degrees on average, "
                                           f"above max_rim_tilt = {project['max_rim_tilt']:g})",
-                              fair_faces=_faces_near(around, rim, rings=2)))
+                              fair_faces=faces_near(around, rim, rings=2)))
             continue
         lookup = np.full(len(points), -1, dtype=np.int64)
         lookup[idx] = np.arange(len(idx))
@@ -192,11 +202,12 @@ def find_sites(scan: Scan, project, detect) -> tuple[list[Site], int]:
             # the ring folds at the height field's resolution (a steep, tight part): no height-field fill there
             sites.append(Site(id=k, rim=rim, rim_faces=rim_ids, indices=idx, scan=None, field=None, hole=None,
                               skip_reason=hole.skip_reason,
-                              fair_faces=_faces_near(around, rim, rings=2)))
+                              fair_faces=faces_near(around, rim, rings=2)))
             continue
         site = Site(id=k, rim=rim, rim_faces=rim_ids, indices=idx, scan=local_scan, field=field,
                     hole=None if hole is None else replace(hole, id=k),
-                    skip_reason=None if hole is None else hole.skip_reason)
+                    skip_reason=None if hole is None else hole.skip_reason,
+                    fair_faces=faces_near(around, rim, rings=2), rim_tilt=tilt)
         sites.append(site)
     return sites, borders
 
@@ -264,15 +275,6 @@ def _mean_rim_tilt(points, faces, rim, normal):
     return float(np.degrees(np.sum(area * np.arccos(cos)) / max(area.sum(), 1e-300)))
 
 
-def _faces_near(faces, rim, *, rings):
-    """The faces within ``rings`` rings of the rim's vertices."""
-    near = np.unique(rim)
-    for _ in range(rings):
-        sel = np.isin(faces, near).any(axis=1)
-        near = np.unique(faces[sel])
-    return faces[sel]
-
-
 def _hole_inside(holes, field, rim_xy):
     """The detected hole with the most cells inside the rim polygon, or None (a loop smaller than a cell)."""
     from matplotlib.path import Path as PolyPath
@@ -286,3 +288,121 @@ def _hole_inside(holes, field, rim_xy):
         if n > best_n:
             best, best_n = hole, n
     return best
+
+
+def choose_fairing(site: Site, patch, fill) -> Site:
+    """``site``, or a copy of it marked for 3D fairing (``fair_reason``, ``fair_cv``), when 3D fairing re-fills the
+    known surface next to the hole better than the height-field fill that filled it.
+
+    The problems and the score are fill.auto's (:func:`stages.fill.auto.cross_validation_problems`: copies of the
+    hole moved into the known data of the site's own height field where they fit, and the band of its ring; their
+    vertices held out; the weighted geometric mean of the errors in height over the frame). The fill's errors are
+    the ones its cross-validation measured (fill.auto's chosen candidate), or one more fill of a problem; fairing's
+    close each problem's loop in the neighbourhood's mesh (:func:`stages.fill.fair.fair_loop`), read as a graph
+    over the frame. An object's neighbourhood (one hole diameter) rarely holds a copy: the band decides.
+
+    Only mesh holes filled by fill.auto, without a volume, area or curvature target (fairing has none), not after
+    a fallback, and whose rim faces tilt at least :data:`FAIR_MIN_TILT` in the frame. The band is held out next to
+    the rim, so it cannot see what fairing does in the middle of a hole whose surroundings are flat near the rim
+    and curve farther out: fairing carries the curvature of its two rings of faces in (a hole on a rounded box's
+    flat side, rim tilt 0.8 degrees: fairing 0.56x the fill on the band, 5x it in the hole). fill.biharmonic alone
+    is not compared: it reads the band's partly emptied cells at their off-centre means, which biases its error
+    there (a rounded box's two holes: 3x fairing's on the band, a third of it in the hole), where fill.auto's
+    candidates fit robust centre heights.
+    """
+    from stages.fill.auto import CANDIDATES, cross_validation_problems, held_out_error, score
+
+    if (fill.name != "fill.auto" or site.hole is None or site.skip_reason is not None or site.fair_faces is None
+            or site.scan is None or not site.scan.is_mesh or patch is None or patch.surface is None
+            or patch.status != "filled" or _has_target(patch.target) or (site.rim_tilt or 0.0) < FAIR_MIN_TILT):
+        return site
+    params, cv = patch.params or {}, (patch.extra or {}).get("auto_cv") or {}
+    key = params.get("candidate")
+    if key not in CANDIDATES:
+        return site
+    what = f"fill.auto's {key}"
+    problems = cross_validation_problems(site.scan, site.field, site.hole, folds=fill["folds"])
+    if not problems:
+        return site
+    loc = site.field.frame.to_local(site.scan.points)
+    fill_errors = list(cv[key]) if key in cv and len(cv[key]) == len(problems) else [None] * len(problems)
+    from .registry import STAGES
+
+    name, opts = CANDIDATES[key]  # the chosen candidate re-fills what fill.auto's cross-validation did not run
+    stage = STAGES[name](**opts)
+    fair_errors = []
+    for j, (ph, idx, masked, _) in enumerate(problems):
+        if not (len(idx) and len(ph.ring_indices) >= 3):  # not a usable problem (fill.auto's rule)
+            fill_errors[j] = None
+            fair_errors.append(None)
+            continue
+        if fill_errors[j] is None:
+            try:
+                surface = stage.fill_surface(site.scan, masked, ph)
+                fill_errors[j] = held_out_error(site.field, idx, surface(loc[idx, :2]) - loc[idx, 2])[0]
+            except Exception:  # the fill cannot re-fill this problem: nothing to compare with
+                return site
+        fair_errors.append(_fairing_error(site, idx, loc, ph.centroid))
+        if fair_errors[-1] is None:
+            return site
+    fill_score, fair_score = score(fill_errors, problems), score(fair_errors, problems)
+    if not fair_score < fill_score:
+        return site
+    reason = (f"3D fairing re-fills the known surface next to the hole better than {what} (cross-validation RMSE "
+              f"{fair_score:.3g} against {fill_score:.3g})")
+    return replace(site, fair_reason=reason, fair_cv={"fairing": float(fair_score), "fill": float(fill_score),
+                                                      "fill_method": what})
+
+
+#: holes whose rim faces tilt less than this (degrees, mean, in the hole's frame) keep their height-field fill. On
+#: 40 holes of 12 closed objects (benchmarks/README.md, "Object scans"), the one where the cross-validation chose
+#: fairing and fairing was far worse lay flat (0.8 degrees); every other hole it moved to fairing tilts 10.5 degrees
+#: or more, but one of 8.4 (a 15-cell hole on a flat side: 1.9e-4 -> 4e-9 of the diagonal)
+FAIR_MIN_TILT = 10.0
+
+
+def _has_target(target) -> bool:
+    """Whether a patch's fill had a volume, area or curvature target (given or estimated)."""
+    return any(v not in (None, [], {}) for k, v in (target or {}).items() if k != "source")
+
+
+# fairing's error is read where its patch covers at least this share of the held-out vertices in projection
+# (a patch that folds over the frame is no graph there: no comparison)
+FAIR_COVER = 0.95
+
+
+def _fairing_error(site: Site, idx, loc, centroid):
+    """3D fairing's error on a problem of :func:`choose_fairing` (held-out vertices ``idx`` of the site's mesh,
+    ``loc`` its vertices in the frame, the problem's hole ``centroid`` there), or None where it cannot be
+    measured."""
+    from matplotlib.path import Path as PolyPath
+
+    from stages.fill.auto import held_out_error
+    from stages.fill.fair import fair_loop, heights_on_triangles
+    from stages.stitch import loop_edge_length, boundary_loops
+
+    pts = site.scan.points
+    faces = np.asarray(site.scan.faces, dtype=np.int64)
+    kept = faces[~np.isin(faces, idx).any(axis=1)]
+    best = None
+    for loop in boundary_loops(kept):  # the problem's hole: the smallest loop round its centroid
+        if len(loop) < 3 or len(np.unique(loop)) != len(loop):
+            continue
+        xy = loc[loop, :2]
+        if not PolyPath(xy).contains_point(centroid):
+            continue
+        area = abs(0.5 * float(np.sum(xy[:, 0] * np.roll(xy[:, 1], -1) - np.roll(xy[:, 0], -1) * xy[:, 1])))
+        if best is None or area < best[0]:
+            best = (area, loop)
+    if best is None:
+        return None
+    loop = best[1]
+    try:
+        inner, tri = fair_loop(pts, faces_near(kept, loop, rings=2), loop, edge=loop_edge_length(pts[loop]))
+    except (ValueError, RuntimeError):
+        return None
+    z = heights_on_triangles(site.field.frame.to_local(np.r_[pts[loop], inner]), tri, loc[idx, :2])
+    ok = np.isfinite(z)
+    if ok.mean() < FAIR_COVER:
+        return None
+    return held_out_error(site.field, idx[ok], z[ok] - loc[idx[ok], 2])[0]

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field as dc_field
+from dataclasses import dataclass, field as dc_field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -13,7 +13,7 @@ from stages.types import HeightField, Hole, Patch, Scan
 
 from .config import DEFAULT_CONFIG, Pipeline, build_pipeline, load_config
 from .fill_pool import fill_holes
-from .objects import find_cloud_sites, find_sites, wants_local_frames
+from .objects import choose_fairing, find_cloud_sites, find_sites, wants_local_frames
 
 __all__ = ["RepairResult", "InspectResult", "resolve_pipeline", "inspect", "repair", "FOLDED_WARN"]
 
@@ -274,18 +274,28 @@ def _repair_local(found, pipe, say, timings, t_all, outdir, stem) -> RepairResul
     patches = fill_holes(fill, [(site.scan, site.field, site.hole) for site in todo], workers=fill["workers"],
                          progress=say)
     timings["fill"] = time.perf_counter() - t
+    by_id = {p.hole_id: p for p in patches}
+    stitch = pipe["stitch"]
+    if scan.is_mesh and stitch["fair"] and stitch["fair_compare"]:
+        # per hole, 3D fairing where it re-fills the held-out band better than the height-field fill
+        t = time.perf_counter()
+        found = replace(found, sites=[choose_fairing(s, by_id.get(s.id), fill) for s in found.sites])
+        timings["fill"] += time.perf_counter() - t
     say("stitching")
     t = time.perf_counter()
-    stitched = pipe["stitch"].run_local(scan, found.sites, patches)
+    stitched = stitch.run_local(scan, found.sites, patches)
     timings["stitch"] = time.perf_counter() - t
-    by_id = {p.hole_id: p for p in patches}
     hole_reports = []
     for site in found.sites:
         entry = site_summary(site, scan)
         p = by_id.get(site.id)
         note = stitched.per_hole.get(site.id, {})
         added = note.get("points_added", 0)
-        if site.skip_reason is not None and note.get("fair"):
+        if site.skip_reason is None and note.get("fair"):  # fairing won the band problem and was joined
+            entry.update(method="stitch (3D fairing)", status="filled", reason=f"{site.fair_reason}; {note['note']}",
+                         params={"fairing_cv": site.fair_cv}, target={}, achieved={},
+                         seconds=0.0 if p is None else p.seconds, points_added=added)
+        elif site.skip_reason is not None and note.get("fair"):
             entry.update(method="stitch (3D fairing)", status="fallback", reason=f"{site.skip_reason}; {note['note']}",
                          params={}, target={}, achieved={}, seconds=0.0, points_added=added)
         elif site.skip_reason is not None:

@@ -208,6 +208,10 @@ class Stitch(Stage):
         Option("fair", True, "object scans: close a hole that is a height field in no frame (a loop round a thin "
                "part) by 3D fairing of a disc patch, without the fill's targets",
                lambda v, *, name: boolean(v, name=name)),
+        Option("fair_compare", True, "object scans (meshes), with fair: close a hole by 3D fairing instead of its "
+               "height-field fill when fairing re-fills the held-out band around it better (fill.auto's band "
+               "problem; not for fills with a volume, area or curvature target)",
+               lambda v, *, name: boolean(v, name=name)),
     )
 
     def run(self, scan: Scan, field: HeightField, holes: list[Hole], patches: list[Patch]) -> Stitched:
@@ -463,7 +467,7 @@ def close_loop(rim_xy, inner_xy):
     return tri
 
 
-def _edge_length(loop):
+def loop_edge_length(loop):
     """Median edge length of a closed loop of points (M, 3)."""
     return float(np.median(np.linalg.norm(loop - np.roll(loop, 1, axis=0), axis=1)))
 
@@ -595,32 +599,42 @@ def _stitch_sites(stitch, scan: Scan, sites, patches) -> Stitched:
         tree = cKDTree(scan.points)
         # welded, so that the faces across a UV seam count as sharing the rim's vertices
         original = _FaceIndex(scan.points, weld(scan.points)[faces[0]])
-    for site in sites:
-        if site.skip_reason is not None and site.fair_faces is not None and stitch["fair"]:
-            from .fill.fair import fair_loop
 
-            rim_scan = scan.points[site.rim]
-            edge = _edge_length(rim_scan)
-            try:
-                inner, tri = fair_loop(scan.points, site.fair_faces, site.rim, edge=edge)
-            except (ValueError, RuntimeError) as err:
-                per_hole[site.id] = {"points_added": 0, "note": f"3D fairing failed ({err}); left open"}
+    def fair(site):
+        """Close the site's loop by 3D fairing; None, or why it was not joined."""
+        from .fill.fair import fair_loop
+
+        rim_scan = scan.points[site.rim]
+        edge = loop_edge_length(rim_scan)
+        try:
+            inner, tri = fair_loop(scan.points, site.fair_faces, site.rim, edge=edge)
+        except (ValueError, RuntimeError) as err:
+            return f"3D fairing failed ({err})"
+        why = _clashes(tree, original, scan.points, inner, tri, site, edge)
+        if why:
+            return f"its 3D fairing would {why}"
+        n_fair = _vertex_normals(np.r_[rim_scan, inner], tri)[len(rim_scan):]
+        facing = n_fair.mean(axis=0) if len(n_fair) else np.zeros(3)
+        near_vals = None
+        if values:
+            near = site.rim[cKDTree(rim_scan).query(inner)[1]] if len(inner) else np.zeros(0, dtype=np.int64)
+            near_vals = np.hstack([v[near] for v in values])
+        join(site, inner, tri, _as_scan_normals(scan, site.rim, n_fair, facing), near_vals)
+        per_hole[site.id] = {"points_added": int(len(inner)), "faces_added": int(len(tri)),
+                             "rim_vertices": int(len(site.rim)), "fair": True,
+                             "note": "closed by 3D fairing of a disc patch, without the fill's targets"}
+        return None
+
+    for site in sites:
+        chosen = site.skip_reason is None and site.fair_reason is not None  # fairing won the band problem
+        fair_failed = None
+        if (site.skip_reason is not None or chosen) and site.fair_faces is not None and stitch["fair"]:
+            fair_failed = fair(site)
+            if fair_failed is None:
                 continue
-            why = _clashes(tree, original, scan.points, inner, tri, site, edge)
-            if why:
-                per_hole[site.id] = {"points_added": 0, "note": f"its 3D fairing would {why}; left open"}
+            if not chosen:
+                per_hole[site.id] = {"points_added": 0, "note": f"{fair_failed}; left open"}
                 continue
-            n_fair = _vertex_normals(np.r_[rim_scan, inner], tri)[len(rim_scan):]
-            facing = n_fair.mean(axis=0) if len(n_fair) else np.zeros(3)
-            near_vals = None
-            if values:
-                near = site.rim[cKDTree(rim_scan).query(inner)[1]] if len(inner) else np.zeros(0, dtype=np.int64)
-                near_vals = np.hstack([v[near] for v in values])
-            join(site, inner, tri, _as_scan_normals(scan, site.rim, n_fair, facing), near_vals)
-            per_hole[site.id] = {"points_added": int(len(inner)), "faces_added": int(len(tri)),
-                                 "rim_vertices": int(len(site.rim)), "fair": True,
-                                 "note": "closed by 3D fairing of a disc patch, without the fill's targets"}
-            continue
         if site.skip_reason is not None or site.field is None:
             continue
         patch = by_id.get(site.id)
@@ -630,7 +644,7 @@ def _stitch_sites(stitch, scan: Scan, sites, patches) -> Stitched:
         frame = site.field.frame
         rim_scan = scan.points[site.rim]
         rim_xy = frame.to_local(rim_scan)[:, :2]
-        edge = _edge_length(rim_scan)
+        edge = loop_edge_length(rim_scan)
         xy = np.zeros((0, 2))
         z = np.zeros(0)
         g = np.zeros((0, 2))
@@ -676,6 +690,8 @@ def _stitch_sites(stitch, scan: Scan, sites, patches) -> Stitched:
             patch_vals = np.zeros((0, sum(v.shape[1] for v in values)))
         join(site, patch_pts, tri, _as_scan_normals(scan, site.rim, _graph_normals(g, frame), frame.normal),
              patch_vals)
+        if fair_failed:  # fairing cross-validated better but could not join: the height-field patch
+            note = "; ".join(n for n in (f"{fair_failed}: the height-field patch instead", note) if n)
         per_hole[site.id] = {"points_added": int(len(xy)), "note": note, "faces_added": int(len(tri)),
                              "rim_vertices": int(m)}
     added = np.concatenate(new_pts) if new_pts else np.zeros((0, 3))

@@ -47,7 +47,8 @@ from stages.validate import OptionError, boolean, integer
 from .biharmonic import FillBiharmonic
 from .contract import FillStage, _reason, method_params
 
-__all__ = ["FillAuto", "CANDIDATES", "BlendSurface", "pseudo_hole"]
+__all__ = ["FillAuto", "CANDIDATES", "BlendSurface", "pseudo_hole", "cross_validation_problems", "score",
+           "held_out_error"]
 
 _EIGHT = np.ones((3, 3), dtype=bool)
 
@@ -297,6 +298,28 @@ def _problems(scan, field, hole, folds):
 BAND_LABEL = "band of the ring"
 
 
+def cross_validation_problems(scan, field, hole, *, folds=2):
+    """fill.auto's problems for a hole: a list of (pseudo Hole, held-out point indices, masked field, description),
+    the copies of the hole first, the band of its ring last (see the module's docstring); one with no held-out
+    point or fewer than 3 ring points is not used (its error None)."""
+    return _problems(scan, field, hole, folds)
+
+
+def score(errors, problems):
+    """A candidate's score: the weighted geometric mean of its ``errors`` (one per problem, None where not run) over
+    the ``problems``, the band weighing ``BAND_WEIGHT`` x the copies; inf if it failed on one."""
+    return _scores({"": errors}, _problem_weights(problems))[""]
+
+
+def held_out_error(field, idx, residuals):
+    """A fill's error on held-out points ``idx`` (indices into the scan, ``field``'s ``point_cell``) with
+    ``residuals`` (K,), fill minus data: the RMS over the held-out cells of the residuals averaged per cell (the
+    sampling noise shrinks, the fill's error does not). Returns (error, per-cell mean residuals)."""
+    _, cell, n_cell = np.unique(field.point_cell[idx], return_inverse=True, return_counts=True)
+    e = np.bincount(cell, weights=residuals) / n_cell
+    return float(np.sqrt(np.mean(e * e))), e
+
+
 def _band(scan, field, hole, rw):
     from scipy.spatial import cKDTree
 
@@ -453,14 +476,11 @@ class FillAuto(FillStage):
         def measure(stage, j):
             ph, idx, masked, _ = problems[j]
             if j not in held:
-                # residuals averaged per held-out cell: the sampling noise shrinks, the fill's error does not
-                _, cell, n_cell = np.unique(field.point_cell[idx], return_inverse=True, return_counts=True)
-                held[j] = (field.frame.to_local(scan.points[idx]), cell, n_cell)
-            pts, cell, n_cell = held[j]
+                held[j] = field.frame.to_local(scan.points[idx])
+            pts = held[j]
             try:
                 surface = stage.fill_surface(scan, masked, ph)
-                e = np.bincount(cell, weights=surface(pts[:, :2]) - pts[:, 2]) / n_cell
-                r = float(np.sqrt(np.mean(e * e)))
+                r, e = held_out_error(field, idx, surface(pts[:, :2]) - pts[:, 2])
             except Exception:  # a candidate that fails on a problem loses it
                 return float("inf"), None
             return (r, e) if np.isfinite(r) else (float("inf"), None)

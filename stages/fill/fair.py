@@ -15,7 +15,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.linalg import spsolve
 
-__all__ = ["fair_loop"]
+__all__ = ["fair_loop", "faces_near", "heights_on_triangles"]
 
 # after the solve with uniform weights, REWEIGHT solves with cotangent weights at the last positions, each step
 # taken half way (DAMP): undamped, the re-solves oscillate. On bone.ply's three holes: 7.1e-3 of the diagonal
@@ -145,9 +145,77 @@ def fair_loop(points, faces, rim, *, edge):
         bi = bi.tocsr()
         a_uu = bi[unknown][:, unknown].tocsc()
         rhs = -(bi[unknown][:, known] @ x_known)
-        solved = np.column_stack([spsolve(a_uu, rhs[:, d]) for d in range(3)])
+        solved = spsolve(a_uu, np.asarray(rhs))  # the three coordinates on one factorisation (the same bits)
         inner = solved if x is None else DAMP * solved + (1 - DAMP) * inner
         x = np.r_[p, inner, points[ring_ids]]
     # the disc runs rim[i] -> rim[i+1] counter-clockwise; the original faces do too, so the patch turns round
     tri = tri[:, [0, 2, 1]]
     return inner, tri
+
+
+def faces_near(faces, rim, *, rings):
+    """The faces within ``rings`` rings of the rim's vertices.
+
+    Parameters
+    ----------
+    faces : ndarray, shape (F, 3), int64
+    rim : ndarray, shape (M,), int64
+    rings : int, >= 1
+
+    Returns
+    -------
+    ndarray, shape (G, 3), int64
+        The faces with a vertex within ``rings - 1`` rings of the rim, in their order in ``faces``.
+    """
+    faces = np.asarray(faces, dtype=np.int64)
+    if int(rings) < 1:
+        raise ValueError(f"faces_near: rings must be >= 1, got {rings}")
+    near = np.unique(np.asarray(rim, dtype=np.int64))
+    for _ in range(int(rings)):
+        sel = np.isin(faces, near).any(axis=1)
+        near = np.unique(faces[sel])
+    return faces[sel]
+
+
+def heights_on_triangles(vertices, faces, xy, *, chunk=1 << 20):
+    """Heights of a triangle mesh, read as a graph over its xy plane: linear in each face, at the points ``xy``.
+
+    Parameters
+    ----------
+    vertices : ndarray, shape (N, 3)
+        Vertices in a frame whose z is the height.
+    faces : ndarray, shape (F, 3), int64
+    xy : ndarray, shape (K, 2)
+    chunk : int
+        Point-face pairs tested at once (memory).
+
+    Returns
+    -------
+    ndarray, shape (K,)
+        The height of the first face (in ``faces``' order) whose projection holds the point, NaN where none does
+        or the faces there are degenerate in projection.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    xy = np.asarray(xy, dtype=np.float64)
+    if v.ndim != 2 or v.shape[1] != 3 or xy.ndim != 2 or xy.shape[1] != 2:
+        raise ValueError(f"heights_on_triangles: vertices (N, 3) and xy (K, 2) expected, got {v.shape}, {xy.shape}")
+    a, b, c = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]
+    e1, e2 = b[:, :2] - a[:, :2], c[:, :2] - a[:, :2]
+    det = e1[:, 0] * e2[:, 1] - e2[:, 0] * e1[:, 1]
+    ok = np.abs(det) > 1e-14 * np.maximum(np.einsum("ij,ij->i", e1, e1) + np.einsum("ij,ij->i", e2, e2), 1e-300)
+    a, e1, e2, det = a[ok], e1[ok], e2[ok], det[ok]
+    dz1, dz2 = (b[ok] - a)[:, 2], (c[ok] - a)[:, 2]
+    out = np.full(len(xy), np.nan)
+    step = max(1, int(chunk) // max(len(a), 1))
+    for s in range(0, len(xy), step):
+        d = xy[s:s + step, None, :] - a[None, :, :2]  # (k, F, 2)
+        u = (d[..., 0] * e2[:, 1] - e2[:, 0] * d[..., 1]) / det
+        w = (e1[:, 0] * d[..., 1] - d[..., 0] * e1[:, 1]) / det
+        inside = (u >= -1e-9) & (w >= -1e-9) & (u + w <= 1 + 1e-9)
+        hit = inside.any(axis=1)
+        j = inside.argmax(axis=1)
+        k = np.flatnonzero(hit)
+        jj = j[k]
+        out[s + k] = a[jj, 2] + u[k, jj] * dz1[jj] + w[k, jj] * dz2[jj]
+    return out

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from sample_scans import objects
-from stages.fill.fair import fair_loop
+from stages.fill.fair import faces_near, fair_loop, heights_on_triangles
 from stages.project.local_frames import mesh_hole_loops
 from stages.stitch import boundary_edges
 
@@ -62,3 +62,26 @@ def test_invalid_input():
         fair_loop(v, f, np.arange(2), edge=0.1)
     with pytest.raises(ValueError, match=r"^fair_loop: edge must be > 0, got 0.0$"):
         fair_loop(v, f, np.arange(3), edge=0.0)
+
+
+def test_heights_on_triangles_reads_a_mesh_as_a_graph():
+    # two triangles of the plane z = 1 + 2x - y over the unit square, and a third one standing edge-on
+    v = np.array([[0, 0, 1], [1, 0, 3], [1, 1, 2], [0, 1, 0], [2, 0, 0], [2, 0, 1]], dtype=float)
+    f = np.array([[0, 1, 2], [0, 2, 3], [1, 4, 5]])
+    q = np.array([[0.25, 0.5], [0.9, 0.1], [0.5, 0.5], [1.5, 0.5], [-0.1, 0.5]])
+    z = heights_on_triangles(v, f, q, chunk=4)  # a small chunk: several passes
+    assert np.allclose(z[:3], 1 + 2 * q[:3, 0] - q[:3, 1], atol=1e-12)
+    assert np.isnan(z[3:]).all()  # outside every face; the edge-on face holds no point
+    with pytest.raises(ValueError, match=r"heights_on_triangles: vertices \(N, 3\) and xy \(K, 2\) expected"):
+        heights_on_triangles(v[:, :2], f, q)
+
+
+def test_faces_near_grows_by_rings():
+    v, f = _disc_mesh(n=24, rings=3)
+    inner = np.arange(24)  # the hole's rim: the annulus's inner circle
+    one, two = faces_near(f, inner, rings=1), faces_near(f, inner, rings=2)
+    # ring 1: the 48 faces of the first annulus (each touches the rim); ring 2 adds the second annulus's 48
+    assert np.array_equal(one, f[:48]) and np.array_equal(two, f[:96])
+    assert np.array_equal(faces_near(f, inner, rings=6), f)
+    with pytest.raises(ValueError, match="faces_near: rings must be >= 1, got 0"):
+        faces_near(f, inner, rings=0)
