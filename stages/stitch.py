@@ -177,6 +177,42 @@ def triangulate_cloud(xy, *, max_edge, min_angle_deg=10.0, peel_rounds=20):
     return tri[cross != 0]
 
 
+#: a height-field patch's triangle whose longest edge in 3D exceeds this many rim edge lengths gets a vertex at its
+#: centroid (its sites come at the rim's edge length over the frame's plane: where the patch stands steep in the
+#: frame, they lie farther apart on the surface, and the rim's triangles reach across to them; on the object
+#: benchmark's torus one met the rim at 83 degrees)
+REFINE_EDGE = 1.8
+REFINE_ROUNDS = 3
+
+
+def _refine_steep(rim_xy, rim_z, xy, z, g, tri, surface, edge):
+    """A patch's sites ``xy`` (heights ``z``, gradients ``g``) and faces ``tri`` (:func:`close_loop`: into the rim
+    then the sites) with a site added at the centroid (over the frame) of every face longer in 3D than
+    :data:`REFINE_EDGE` x ``edge``, re-triangulated, for up to :data:`REFINE_ROUNDS` rounds (a round whose
+    triangulation fails is not taken)."""
+    for _ in range(REFINE_ROUNDS):
+        p = np.r_[np.c_[rim_xy, rim_z], np.c_[xy, z]]
+        a, b, c = p[tri[:, 0]], p[tri[:, 1]], p[tri[:, 2]]
+        longest = np.max([np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1),
+                          np.linalg.norm(a - c, axis=1)], axis=0)
+        long = longest > REFINE_EDGE * edge
+        if not long.any():
+            break
+        new_xy = (a[long, :2] + b[long, :2] + c[long, :2]) / 3.0
+        new_z = np.asarray(surface(new_xy), dtype=float)
+        new_g = np.asarray(surface.gradient(new_xy), dtype=float).reshape(len(new_xy), 2)
+        ok = np.isfinite(new_z) & np.isfinite(new_g).all(axis=1)
+        if not ok.any():
+            break
+        more = np.r_[xy, new_xy[ok]]
+        try:
+            tri = close_loop(rim_xy, more)
+        except ValueError:  # the sites so far stand
+            break
+        xy, z, g = more, np.r_[z, new_z[ok]], np.r_[g, new_g[ok]]
+    return xy, z, g, tri
+
+
 def _jittered_sites(lo, hi, spacing, *, seed):
     """Jittered-grid sites at ``spacing`` over the box ``lo``..``hi`` (2,) (no visible grid: each site moves up
     to 0.35 of the spacing), shape (K, 2)."""
@@ -668,6 +704,9 @@ def _stitch_sites(stitch, scan: Scan, sites, patches) -> Stitched:
             note = "smaller than a cell of its height field: closed by triangulating its rim"
         try:
             tri = close_loop(rim_xy, xy)
+            if site.hole is not None:
+                xy, z, g, tri = _refine_steep(rim_xy, frame.to_local(rim_scan)[:, 2], xy, z, g, tri, patch.surface,
+                                              edge)
         except ValueError as err:
             per_hole[site.id] = {"points_added": 0, "note": f"{err}; left open"}
             continue

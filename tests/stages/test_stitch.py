@@ -55,3 +55,52 @@ def test_patch_intersects_ignores_faces_sharing_a_vertex():
     # a face that dips through the sheet between vertices it does not share
     pts = np.r_[points, [[1.5, 1.5, 1.0], [2.5, 1.5, -1.0], [2.0, 2.7, -1.0]]]
     assert patch_intersects(pts, np.array([[50, 51, 52]]), old)
+
+
+class _Plane:
+    """z = a x over the frame, with its gradient (the patch surface of :func:`stages.stitch._refine_steep`)."""
+
+    def __init__(self, a):
+        self.a = a
+
+    def __call__(self, xy):
+        return self.a * xy[:, 0]
+
+    def gradient(self, xy):
+        return np.c_[np.full(len(xy), self.a), np.zeros(len(xy))]
+
+
+def _patch_on(a, edge=1.0):
+    from stages.stitch import close_loop
+
+    t = np.linspace(0, 2 * np.pi, 41)[:-1]
+    rim_xy = 4.0 * np.c_[np.cos(t), np.sin(t)]
+    x, y = np.meshgrid(np.arange(-3.5, 4.0, edge), np.arange(-3.5, 4.0, edge))
+    xy = np.c_[x.ravel(), y.ravel()]
+    xy = xy[np.hypot(xy[:, 0], xy[:, 1]) < 3.6]
+    surface = _Plane(a)
+    return rim_xy, surface(rim_xy), xy, surface(xy), surface.gradient(xy), close_loop(rim_xy, xy), surface
+
+
+def _longest_3d(rim_xy, rim_z, xy, z, tri):
+    p = np.r_[np.c_[rim_xy, rim_z], np.c_[xy, z]]
+    e = [np.linalg.norm(p[tri[:, i]] - p[tri[:, (i + 1) % 3]], axis=1) for i in range(3)]
+    return np.max(e, axis=0)
+
+
+def test_a_steep_patch_is_refined_where_its_faces_are_long_on_the_surface():
+    from stages.stitch import REFINE_EDGE, _refine_steep
+
+    # flat: every face is short already, nothing changes
+    rim_xy, rim_z, xy, z, g, tri, surface = _patch_on(0.0)
+    out = _refine_steep(rim_xy, rim_z, xy, z, g, tri, surface, 1.0)
+    assert np.array_equal(out[0], xy) and np.array_equal(out[3], tri)
+    # z = 2.5 x (68 degrees): sites a unit apart over the plane lie 2.7 apart along x on the surface
+    rim_xy, rim_z, xy, z, g, tri, surface = _patch_on(2.5)
+    before = _longest_3d(rim_xy, rim_z, xy, z, tri)
+    nxy, nz, ng, ntri = _refine_steep(rim_xy, rim_z, xy, z, g, tri, surface, 1.0)
+    after = _longest_3d(rim_xy, rim_z, nxy, nz, ntri)
+    assert (before > REFINE_EDGE).mean() > 0.5 and len(nxy) > len(xy)
+    assert np.array_equal(nxy[:len(xy)], xy) and np.allclose(nz, 2.5 * nxy[:, 0]) and np.allclose(ng[:, 0], 2.5)
+    # measured: 83 % of the faces longer than 1.8 rim edges before, none after (44 sites -> 366)
+    assert (after > REFINE_EDGE).mean() < 0.1 and after.max() < before.max()
