@@ -245,8 +245,9 @@ class Stitch(Stage):
                "part) by 3D fairing of a disc patch, without the fill's targets",
                lambda v, *, name: boolean(v, name=name)),
         Option("fair_compare", True, "object scans (meshes), with fair: close a hole by 3D fairing instead of its "
-               "height-field fill when fairing re-fills the held-out band around it better (fill.auto's band "
-               "problem; not for fills with a volume, area or curvature target)",
+               "fill.auto patch when fairing re-fills the surface held out next to it better (fill.auto's problems "
+               "and score; not for a fill with a volume, area or curvature target, nor a rim tilted under 10 "
+               "degrees)",
                lambda v, *, name: boolean(v, name=name)),
     )
 
