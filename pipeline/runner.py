@@ -277,7 +277,7 @@ def _repair_local(found, pipe, say, timings, t_all, outdir, stem) -> RepairResul
     by_id = {p.hole_id: p for p in patches}
     stitch = pipe["stitch"]
     if scan.is_mesh and stitch["fair"] and stitch["fair_compare"]:
-        # per hole, 3D fairing where it re-fills the held-out band better than the height-field fill
+        # per hole, 3D fairing where it re-fills the surface held out next to the hole better than its fill
         t = time.perf_counter()
         found = replace(found, sites=[choose_fairing(s, by_id.get(s.id), fill) for s in found.sites])
         timings["fill"] += time.perf_counter() - t
@@ -291,7 +291,7 @@ def _repair_local(found, pipe, say, timings, t_all, outdir, stem) -> RepairResul
         p = by_id.get(site.id)
         note = stitched.per_hole.get(site.id, {})
         added = note.get("points_added", 0)
-        if site.skip_reason is None and note.get("fair"):  # fairing won the band problem and was joined
+        if site.skip_reason is None and note.get("fair"):  # fairing cross-validated better and was joined
             entry.update(method="stitch (3D fairing)", status="filled", reason=f"{site.fair_reason}; {note['note']}",
                          params={"fairing_cv": site.fair_cv}, target={}, achieved={},
                          seconds=0.0 if p is None else p.seconds, points_added=added)

@@ -663,7 +663,7 @@ def _stitch_sites(stitch, scan: Scan, sites, patches) -> Stitched:
         return None
 
     for site in sites:
-        chosen = site.skip_reason is None and site.fair_reason is not None  # fairing won the band problem
+        chosen = site.skip_reason is None and site.fair_reason is not None  # fairing cross-validated better
         fair_failed = None
         if (site.skip_reason is not None or chosen) and site.fair_faces is not None and stitch["fair"]:
             fair_failed = fair(site)
