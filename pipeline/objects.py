@@ -76,6 +76,7 @@ class Site:
     fair_faces: np.ndarray | None = None
     fair_reason: str | None = None
     fair_cv: dict | None = None
+    fair_laplace_beltrami: bool = False
     rim_tilt: float | None = None
 
 
@@ -298,8 +299,9 @@ def choose_fairing(site: Site, patch, fill) -> Site:
     hole moved into the known data of the site's own height field where they fit, and the band of its ring; their
     vertices held out; the weighted geometric mean of the errors in height over the frame). The fill's errors are
     the ones its cross-validation measured (fill.auto's chosen candidate), or one more fill of a problem; fairing's
-    close each problem's loop in the neighbourhood's mesh (:func:`stages.fill.fair.fair_loop`), read as a graph
-    over the frame. An object's neighbourhood (one hole diameter) rarely holds a copy: the band decides.
+    close each problem's loop in the neighbourhood's mesh (:func:`stages.fill.fair.fair_loop`, by per-vertex means
+    and by the Laplace-Beltrami operator: the better of the two is compared), read as a graph over the frame. An
+    object's neighbourhood (one hole diameter) rarely holds a copy: the band decides.
 
     Only mesh holes filled by fill.auto, without a volume, area or curvature target (fairing has none), not after
     a fallback, and whose rim faces tilt at least :data:`FAIR_MIN_TILT` in the frame. The band is held out next to
@@ -330,11 +332,12 @@ def choose_fairing(site: Site, patch, fill) -> Site:
 
     name, opts = CANDIDATES[key]  # the chosen candidate re-fills what fill.auto's cross-validation did not run
     stage = STAGES[name](**opts)
-    fair_errors = []
+    fair_errors = {False: [], True: []}  # per fairing operator (Laplace-Beltrami or not): its errors
     for j, (ph, idx, masked, _) in enumerate(problems):
         if not (len(idx) and len(ph.ring_indices) >= 3):  # not a usable problem (fill.auto's rule)
             fill_errors[j] = None
-            fair_errors.append(None)
+            for errs in fair_errors.values():
+                errs.append(None)
             continue
         if fill_errors[j] is None:
             try:
@@ -342,22 +345,29 @@ def choose_fairing(site: Site, patch, fill) -> Site:
                 fill_errors[j] = held_out_error(site.field, idx, surface(loc[idx, :2]) - loc[idx, 2])[0]
             except Exception:  # the fill cannot re-fill this problem: nothing to compare with
                 return site
-        fair_errors.append(_fairing_error(site, idx, loc, ph.centroid))
-        if fair_errors[-1] is None:
-            return site
-    fill_score, fair_score = score(fill_errors, problems), score(fair_errors, problems)
+        for lb, errs in fair_errors.items():
+            errs.append(_fairing_error(site, idx, loc, ph.centroid, laplace_beltrami=lb))
+    fill_score = score(fill_errors, problems)
+    scores = {lb: score(errs, problems) if all(e is not None for e, (ph, idx, _, _) in zip(errs, problems)
+                                               if len(idx) and len(ph.ring_indices) >= 3) else float("inf")
+              for lb, errs in fair_errors.items()}
+    lb = min(scores, key=lambda k: (scores[k], k))
+    fair_score = scores[lb]
     if not fair_score < fill_score:
         return site
-    reason = (f"3D fairing re-fills the known surface next to the hole better than {what} (cross-validation RMSE "
-              f"{fair_score:.3g} against {fill_score:.3g})")
-    return replace(site, fair_reason=reason, fair_cv={"fairing": float(fair_score), "fill": float(fill_score),
-                                                      "fill_method": what})
+    how = "the Laplace-Beltrami operator" if lb else "per-vertex means"
+    reason = (f"3D fairing ({how}) re-fills the known surface next to the hole better than {what} "
+              f"(cross-validation RMSE {fair_score:.3g} against {fill_score:.3g})")
+    return replace(site, fair_reason=reason, fair_laplace_beltrami=lb,
+                   fair_cv={"fairing": float(fair_score), "fill": float(fill_score), "fill_method": what,
+                            "fairing_laplace_beltrami": None if not np.isfinite(scores[True]) else float(scores[True]),
+                            "fairing_means": None if not np.isfinite(scores[False]) else float(scores[False])})
 
 
 #: holes whose rim faces tilt less than this (degrees, mean, in the hole's frame) keep their height-field fill. On
-#: 40 holes of 12 closed objects (benchmarks/README.md, "Object scans"), the one where the cross-validation chose
-#: fairing and fairing was far worse lay flat (0.8 degrees); every other hole it moved to fairing tilts 10.5 degrees
-#: or more, but one of 8.4 (a 15-cell hole on a flat side: 1.9e-4 -> 4e-9 of the diagonal)
+#: 36 height-field holes of 12 closed objects (benchmarks/README.md, "Object scans"), the one where the
+#: cross-validation chose fairing and fairing was far worse lay flat (0.8 degrees); every other hole it moved
+#: tilts 10.5 degrees or more, but one of 8.4 (a 15-cell hole on a flat side: 1.9e-4 -> 4e-9 of the diagonal)
 FAIR_MIN_TILT = 10.0
 
 
@@ -371,7 +381,7 @@ def _has_target(target) -> bool:
 FAIR_COVER = 0.95
 
 
-def _fairing_error(site: Site, idx, loc, centroid):
+def _fairing_error(site: Site, idx, loc, centroid, *, laplace_beltrami):
     """3D fairing's error on a problem of :func:`choose_fairing` (held-out vertices ``idx`` of the site's mesh,
     ``loc`` its vertices in the frame, the problem's hole ``centroid`` there), or None where it cannot be
     measured."""
@@ -398,7 +408,8 @@ def _fairing_error(site: Site, idx, loc, centroid):
         return None
     loop = best[1]
     try:
-        inner, tri = fair_loop(pts, faces_near(kept, loop, rings=2), loop, edge=loop_edge_length(pts[loop]))
+        inner, tri = fair_loop(pts, faces_near(kept, loop, rings=2), loop, edge=loop_edge_length(pts[loop]),
+                               laplace_beltrami=laplace_beltrami)
     except (ValueError, RuntimeError):
         return None
     z = heights_on_triangles(site.field.frame.to_local(np.r_[pts[loop], inner]), tri, loc[idx, :2])

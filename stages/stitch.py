@@ -644,7 +644,8 @@ def _stitch_sites(stitch, scan: Scan, sites, patches) -> Stitched:
         rim_scan = scan.points[site.rim]
         edge = loop_edge_length(rim_scan)
         try:
-            inner, tri = fair_loop(scan.points, site.fair_faces, site.rim, edge=edge)
+            inner, tri = fair_loop(scan.points, site.fair_faces, site.rim, edge=edge,
+                                   laplace_beltrami=getattr(site, "fair_laplace_beltrami", False))
         except (ValueError, RuntimeError) as err:
             return f"3D fairing failed ({err})"
         why = _clashes(tree, original, scan.points, inner, tri, site, edge)

@@ -43,9 +43,11 @@ def _cotangent_weights(n, faces, x):
     return a
 
 
-def _umbrella(n, faces, x=None):
+def _umbrella(n, faces, x=None, *, area=False):
     """Laplacian (n, n) of a triangle mesh, L x = weighted mean of the neighbours - x: uniform weights, or with
-    positions ``x`` (n, 3) cotangent weights (the geometry's own, not the triangulation's)."""
+    positions ``x`` (n, 3) cotangent weights (the geometry's own, not the triangulation's). With ``area`` (and
+    ``x``), the Laplace-Beltrami operator instead: the cotangent weights' sums divided by each vertex's barycentric
+    area, not by their own total (scaled by the mean area over the mean total: the same units)."""
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     e = np.unique(np.sort(e, axis=1), axis=0)
     if x is None:
@@ -54,6 +56,13 @@ def _umbrella(n, faces, x=None):
     else:
         a = _cotangent_weights(n, faces, x)
     deg = np.asarray(a.sum(axis=1)).ravel()
+    if area and x is not None:
+        t = x[faces]
+        tri_area = 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+        m = np.bincount(faces.ravel(), weights=np.repeat(tri_area / 3.0, 3), minlength=n)
+        m = np.maximum(m, 1e-12 * max(float(m.max(initial=0.0)), 1e-300))
+        scale = float(m.mean()) / max(float(deg.mean()), 1e-300)
+        return sparse.diags(scale / m) @ (a - sparse.diags(deg))
     return sparse.diags(1.0 / np.maximum(deg, 1)) @ a - sparse.identity(n)
 
 
@@ -65,7 +74,7 @@ def _fans_closed(faces, vertices):
     return bool(np.all(counts == 2))
 
 
-def fair_loop(points, faces, rim, *, edge):
+def fair_loop(points, faces, rim, *, edge, laplace_beltrami=False):
     """A faired disc patch closing a boundary loop.
 
     Parameters
@@ -79,6 +88,12 @@ def fair_loop(points, faces, rim, *, edge):
         The loop, ``M >= 3``.
     edge : float
         Target edge length of the patch (the rim's own, typically).
+    laplace_beltrami : bool
+        After the uniform solve, the bi-Laplacian of the Laplace-Beltrami operator (cotangent weights over vertex
+        areas) instead of the tri-Laplacian of per-vertex weighted means. On holes with a height field of 12
+        closed objects it was the better of the two on the spheres and tori (the object benchmark's torus:
+        2.6e-4 against 9.8e-4 of the diagonal), the worse on half of the rounded boxes' holes, and far worse round
+        the bone's thin parts (1.2e-2 against 4.3e-3); ``pipeline.objects.choose_fairing`` cross-validates both.
 
     Returns
     -------
@@ -131,14 +146,14 @@ def fair_loop(points, faces, rim, *, edge):
     # the tri-Laplacian reads the Laplacian at the first ring of vertices around the rim: only where their fans of
     # faces are whole (the faces of two rings were given); otherwise the bi-Laplacian
     ring1 = np.setdiff1d(np.unique(ring_faces[np.isin(ring_faces, np.arange(m)).any(axis=1)]), np.arange(m))
-    order = ORDER if _fans_closed(all_faces, ring1) else 2
+    order = ORDER if _fans_closed(all_faces, ring1) and not laplace_beltrami else 2
     unknown = np.arange(m, m + k)
     known = np.r_[np.arange(m), np.arange(m + k, n)]
     x_known = np.r_[p, points[ring_ids]]
     inner = np.zeros((0, 3))
     x = None
     for _ in range(REWEIGHT + 1 if k else 0):
-        lap = _umbrella(n, all_faces, x)
+        lap = _umbrella(n, all_faces, x, area=laplace_beltrami)
         bi = lap
         for _ in range(order - 1):
             bi = bi @ lap

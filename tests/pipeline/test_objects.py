@@ -1,6 +1,7 @@
 """Object scans: every hole of a closed mesh repaired in a frame of its own, the patches joined in 3D."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -83,17 +84,18 @@ def test_every_hole_of_a_closed_object_is_closed_in_its_own_frame(name):
 def test_fairing_replaces_a_height_field_fill_where_it_cross_validates_better():
     # a torus's tube curves away from any plane over a hole a third of its girth wide: fill.auto's height-field
     # fills lose to 3D fairing there, on the known surface next to the hole as in it (measured RMS from the removed
-    # surface 2.2e-3 with the comparison, 6.5e-3 without, 4.1e-2 for the flat fill)
+    # surface 1.15e-3 with the comparison, 7.6e-3 without, 4.1e-2 for the flat fill)
     torus = objects.torus(R=1.0, r=0.35, n_major=96, n_minor=36)
     v, f, removed = _cut(torus, [0.25, 0.14], 3)
     r = repair(Scan(points=v, faces=f))  # the default config: fill.auto
     for h in r.report["holes"]:
         assert h["status"] == "filled" and h["method"] == "stitch (3D fairing)"
-        assert h["reason"].startswith("3D fairing re-fills the known surface next to the hole better than "
-                                      "fill.auto's ")
+        assert re.match(r"3D fairing \((the Laplace-Beltrami operator|per-vertex means)\) re-fills the known "
+                        r"surface next to the hole better than fill\.auto's ", h["reason"]), h["reason"]
         assert h["reason"].endswith("; closed by 3D fairing of a disc patch, without the fill's targets")
         cv = h["params"]["fairing_cv"]
         assert 0 < cv["fairing"] < cv["fill"] and cv["fill_method"].startswith("fill.auto's ")
+        assert cv["fairing"] == min(v for v in (cv["fairing_laplace_beltrami"], cv["fairing_means"]) if v)
     out_v, out_f = r.scan.points, r.scan.faces
     assert np.array_equal(out_v[:len(v)], v) and np.array_equal(out_f[:len(f)], f)
     assert len(boundary_edges(out_f)) == 0 and edge_manifold(out_f) and _self_intersecting_faces(out_v, out_f) == 0
@@ -101,7 +103,7 @@ def test_fairing_replaces_a_height_field_fill_where_it_cross_validates_better():
     assert [h["method"] for h in off.report["holes"]] == ["fill.auto", "fill.auto"]
     rms = float(np.sqrt(np.mean(_truth_distance(out_v, out_f, removed) ** 2)))
     rms_off = float(np.sqrt(np.mean(_truth_distance(off.scan.points, off.scan.faces, removed) ** 2)))
-    assert rms < 3e-3 < rms_off
+    assert rms < 2e-3 < rms_off
     # a hole on a rounded box's flat side (rim tilt 0.8 degrees) keeps its fill: fairing would carry the rounded
     # edges' curvature in (5x the error); measured RMS 1.12e-3 (1.10e-3 without the comparison, 3.8e-3 with the
     # first hole faired too)

@@ -52,6 +52,17 @@ def test_a_cap_of_a_sphere_is_faired_closer_than_flat():
         rms = np.sqrt(np.mean((np.linalg.norm(inner, axis=1) - 1.0) ** 2))
         flat = np.sqrt(np.mean((np.linalg.norm(np.c_[inner[:, :2], np.full(len(inner), flat_z)], axis=1) - 1) ** 2))
         assert rms < bound < flat, (len(faces), rms, flat)
+    # the Laplace-Beltrami bi-Laplacian (cotangent weights over vertex areas): 2.6e-3 with either
+    inner, _ = fair_loop(v, f[two_rings], rim, edge=edge, laplace_beltrami=True)
+    assert np.sqrt(np.mean((np.linalg.norm(inner, axis=1) - 1.0) ** 2)) < 3e-3
+
+
+def test_laplace_beltrami_fairing_keeps_a_plane():
+    v, f = _disc_mesh()
+    loop = mesh_hole_loops(v, f, borders="fill")
+    rim = [lp for lp in loop if np.allclose(np.linalg.norm(v[lp.vertices, :2], axis=1), 1.0)][0].vertices
+    inner, _ = fair_loop(v, f, rim, edge=2 * np.pi / 24, laplace_beltrami=True)
+    assert len(inner) > 20 and np.abs(inner[:, 2]).max() < 1e-9
 
 
 def test_invalid_input():
