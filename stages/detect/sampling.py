@@ -64,6 +64,20 @@ centre), D is exact, a hole is an 8-connected region of missing nodes not connec
 deepest node is at least ``min_spacings / 2`` pitches from every present node (3 x 3 missing nodes for the
 default), and its area is missing nodes x pitch^2.
 
+Cost. The full-grid arrays are D (float32), the occupancy and the ring pass's codes and unresolved cells (a byte
+a cell each), the points kept by the occupied cells, the seed mask and the labels (int32); everything else is
+formed a block at a time (a row of tiles or sub-tiles, ~128k cells, or 2**20 points). The nearest occupied cell is
+kept as a code per cell (its offset's index in the 5-cell ring; the far cells listed apart) and D is computed
+from it block by block; the point kept by an occupied cell is held by its coordinates (8 bytes a cell) where the
+grid has at most 2 cells a point, else by its index (4 bytes a cell), whose memory D then takes over one block
+behind; the seed mask {D >= r_o}, the candidate cores (D > T, with float32 thresholds that compare alike) and the
+sub-tiles' sums are one pass; the seeds' boxes come from windows grown around their cores, and the labels take the
+seed labels' memory. The results are those of the whole-grid computation to the bit (labels, areas, depths,
+thresholds, tail fit: checked on the test clouds, ``bench_detect.py``'s and the sample scans). 10 M points,
+in-process best of 3 at load 1-2, against the whole-grid code: random (Poisson, 15 M cells) 1.95-2.17 ->
+1.44-1.57 s, traced peak 392 -> 256 MiB; scanlines 1 x 5, two swaths (57 M cells) 5.83-6.25 -> 2.65-2.78 s,
+1411 -> 546 MiB.
+
 Measured false-hole rates, areas and timings: ``benchmarks/bench_detect.py`` -> ``benchmarks/results/detect.md``.
 """
 
@@ -99,6 +113,7 @@ _LN10 = float(np.log(10.0))     # Poisson: g = q90 of D = sqrt(ln 10 / (pi rho))
 _NBINS = 256                    # histogram bins (1/16 octave) for the per-tile quantiles of D, ...
 _BIN_LO = 0.125                 # ... from 1/8 cell up (16 octaves)
 _BIN_BASE = int(np.array(_BIN_LO, dtype=np.float32).view(np.int32)) >> 19
+_CHUNK = 1 << 20                # points a chunk where per-point work goes in chunks (small temporaries)
 
 
 @dataclass(frozen=True, eq=False)
@@ -479,18 +494,20 @@ def _statistical(xy, box, *, cell, false_rate, min_spacings, tile_points, max_ce
     c0 = max(float(np.sqrt(ext[0] * ext[1] * 64.0 / n)), float(ext.max()) / 4096.0)
     ncx = int(ext[0] / c0) + 1
     ncy = int(ext[1] / c0) + 1
-    t = y - lo[1]  # in place: one temporary
-    t *= 1.0 / c0
-    cid = t.astype(np.int64)
-    np.minimum(cid, ncy - 1, out=cid)
-    cid *= ncx
-    np.subtract(x, lo[0], out=t)
-    t *= 1.0 / c0
-    cx = t.astype(np.int64)
-    del t
-    np.minimum(cx, ncx - 1, out=cx)
-    cid += cx
-    del cx
+    cid = np.empty(n, dtype=np.int32 if ncx * ncy < 2 ** 31 else np.int64)
+    for s in range(0, n, _CHUNK):  # in chunks of points: the temporaries stay small
+        e = min(s + _CHUNK, n)
+        t = y[s:e] - lo[1]
+        t *= 1.0 / c0
+        cy = t.astype(cid.dtype)
+        np.minimum(cy, ncy - 1, out=cy)
+        cy *= ncx
+        np.subtract(x[s:e], lo[0], out=t)
+        t *= 1.0 / c0
+        cx = t.astype(cid.dtype)
+        np.minimum(cx, ncx - 1, out=cx)
+        np.add(cy, cx, out=cid[s:e])
+    del t, cx, cy
     ccount = np.bincount(cid, minlength=ncx * ncy)
     cc_occ = ccount[ccount > 0].astype(np.float64)
     rho_med = _weighted_quantile(cc_occ, cc_occ, 0.5) / c0 ** 2
@@ -511,22 +528,20 @@ def _statistical(xy, box, *, cell, false_rate, min_spacings, tile_points, max_ce
     nty = -(-(int(ext[1] / c) + 1 + 2 * _MARGIN) // tc)
     nx, ny = ntx * tc, nty * tc
     origin = lo - _MARGIN * c
-    D, _occ, psub = _distance_field(xy, origin, c, ny, nx, tc // _SUB, ntx * _SUB)
+    D, psub = _distance_field(xy, origin, c, ny, nx, tc // _SUB, ntx * _SUB)
     nsub = np.bincount(psub, minlength=nty * ntx * _SUB * _SUB).reshape(nty * _SUB, ntx * _SUB)
     ntile = nsub.reshape(nty, _SUB, ntx, _SUB).sum(axis=(1, 3))
 
-    D4 = D.reshape(nty, tc, ntx, tc)
     bbox_cells = (_MARGIN, min(int((hi[1] - origin[1]) / c) + 1, ny),
                   _MARGIN, min(int((hi[0] - origin[0]) / c) + 1, nx))
-    ctx = dict(bbox_cells=bbox_cells, D=D, D4=D4, xy=xy, psub=psub, nsub=nsub, regular=bool(regular),
+    ctx = dict(bbox_cells=bbox_cells, D=D, xy=xy, psub=psub, nsub=nsub, regular=bool(regular),
                origin=origin, c=c, tc=tc, ntx=ntx, nty=nty, ntile=ntile,
                n=n, false_rate=false_rate, min_spacings=min_spacings, tile_points=tp)
-    del _occ
     st = _tile_stats(ctx)
-    labels = _find(ctx, st)
+    labels, windows = _find(ctx, st)
 
     g_eff, T, valid, s = st["g_eff"], st["T"], st["valid"], st["s"]
-    holes = _hole_table(labels, origin, c, D, g_eff, tc)
+    holes = _hole_table(labels, origin, c, D, g_eff, tc, windows)
     if holes["n"]:  # significance: expected chance gaps at least as deep (relative to g) in the whole cloud
         chance = np.minimum(n * _tail_rate(holes["vmax"], st), n)
     else:
@@ -550,49 +565,94 @@ def _statistical(xy, box, *, cell, false_rate, min_spacings, tile_points, max_ce
 
 
 def _distance_field(xy, origin, c, ny, nx, ts, nsx):
-    """D (float32, grid units): distance from each cell centre to the point kept by its nearest occupied cell
-    (nearest by EDT over cell centres), the occupancy (ny, nx) and every point's sub-tile index (sub-tiles of
-    ``ts`` cells, ``nsx`` per row)."""
+    """D (float32 (ny, nx), grid units): distance from each cell centre to the point kept by its nearest occupied
+    cell (nearest by EDT over cell centres), and every point's sub-tile index (sub-tiles of ``ts`` cells, ``nsx``
+    per row)."""
     inv = np.float32(1.0 / c)
     # relative coordinates in float64 first (inputs may be ~1e6 with spacings ~0.1), then grid units in float32
     # (exact to ~1e-3 cell on grids < 16k cells wide)
-    fx = np.subtract(xy[:, 0], origin[0]).astype(np.float32)
-    fx *= inv
-    fy = np.subtract(xy[:, 1], origin[1]).astype(np.float32)
-    fy *= inv
-    ix = fx.astype(np.int32)
-    iy = fy.astype(np.int32)
-    big = ny * nx >= 2 ** 31
-    itype = np.int64 if big else np.int32
-    flat = iy.astype(itype) * itype(nx)
-    flat += ix
-    occ = np.zeros(ny * nx, dtype=bool)
-    occ[flat] = True
-    px = np.empty(ny * nx, dtype=np.float32)  # one point per occupied cell (the last one written)
-    py = np.empty(ny * nx, dtype=np.float32)
-    px[flat] = fx
-    py[flat] = fy
-    del fx, fy, flat
-    ix //= ts
-    iy //= ts
-    iy *= nsx
-    iy += ix
-    psub = iy
-    del ix
-    occ = occ.reshape(ny, nx)
-    fl = _nearest_occupied(occ)  # scipy's feature transform, computed where it is cheap
-    dx = np.take(px, fl).reshape(ny, nx)
-    # dy in px's memory (px is done with): a fresh array this size costs its first touch (page faults)
-    dy = np.take(py, fl, out=px, mode="clip").reshape(ny, nx)
-    del px, py, fl
-    dx -= np.arange(nx, dtype=np.float32) + np.float32(0.5)
-    dy -= (np.arange(ny, dtype=np.float32) + np.float32(0.5))[:, None]
-    dx *= dx
-    dy *= dy
-    dx += dy
-    del dy
-    D = np.sqrt(dx, out=dx)
-    return D, occ, psub
+    n_pts, n = len(xy), ny * nx
+    fxy = np.empty((n_pts, 2), dtype=np.float32)  # interleaved: one gather fetches both coordinates
+    pxy = fxy.view(np.uint64).ravel()  # a point's two coordinates as one item: a 1-D gather is 4x faster
+    # the occupancy with the ring pass's margin of _RING empty cells around it (its shifted views need them)
+    W = nx + 2 * _RING
+    ptype = np.int64 if (ny + 2 * _RING) * W >= 2 ** 31 else np.int32
+    occp = np.zeros((ny + 2 * _RING) * W, dtype=bool)
+    psub = np.empty(n_pts, dtype=np.int32)
+    for s in range(0, n_pts, _CHUNK):  # in chunks of points: the temporaries stay small
+        e = min(s + _CHUNK, n_pts)
+        fxy[s:e, 0] = np.subtract(xy[s:e, 0], origin[0])
+        fxy[s:e, 1] = np.subtract(xy[s:e, 1], origin[1])
+        fxy[s:e] *= inv
+        ix = fxy[s:e, 0].astype(np.int32)
+        iy = fxy[s:e, 1].astype(np.int32)
+        fp = (iy + _RING).astype(ptype, copy=False) * ptype(W)
+        fp += ix
+        fp += _RING
+        occp[fp] = True
+        ix //= ts
+        iy //= ts
+        iy *= nsx
+        np.add(iy, ix, out=psub[s:e])
+    del fp, ix, iy
+    occp = occp.reshape(ny + 2 * _RING, W)
+    near = _nearest_codes(occp[_RING:ny + _RING, _RING:nx + _RING], occp)  # scipy's feature transform, cheaply
+    del occp
+    # one point per occupied cell (the last one written): its coordinates on the grid where the grid has at most
+    # 2 cells a point (8 bytes a cell; the gathers below then run along the grid, not across the points), else
+    # its index (4 bytes a cell), whose memory D then takes over
+    itype = np.int64 if n >= 2 ** 31 else np.int32
+    by_index = n > 2 * n_pts
+    src = np.zeros(n, dtype=np.int64 if n_pts >= 2 ** 31 else np.int32) if by_index else np.empty(n, np.uint64)
+    for s in range(0, n_pts, _CHUNK):  # in chunks of points, in order (the last point of a cell is kept)
+        e = min(s + _CHUNK, n_pts)
+        flat = fxy[s:e, 1].astype(np.int32).astype(itype, copy=False) * itype(nx)
+        flat += fxy[s:e, 0].astype(np.int32)
+        src[flat] = np.arange(s, e, dtype=src.dtype) if by_index else pxy[s:e]
+    del flat
+    if not by_index:
+        del fxy, pxy
+    compact = not isinstance(near, np.ndarray)
+    # D in the index array's memory, one block of rows behind: a block's nearest cells lie within _RING rows of
+    # it (the far ones are gathered first), so the rows overwritten are read no more
+    in_place = by_index and compact and src.dtype == np.int32
+    D = src.view(np.float32) if in_place else np.empty(n, dtype=np.float32)
+    if compact:
+        fix_idx, fix_val = near[2], near[3]
+        fix_p = pxy[src[fix_val]] if by_index else src[fix_val]
+    xc = np.arange(nx, dtype=np.float32) + np.float32(0.5)
+    yc = np.arange(ny, dtype=np.float32) + np.float32(0.5)
+    # in blocks of rows, so that the nearest cells' indices and the coordinates' temporaries stay small
+    rows = max(_RING, (1 << 17) // nx)
+    buf = [np.empty(rows * nx, dtype=np.float32) for _ in range(2)]
+    pending = None
+    for r0 in range(0, ny, rows):  # a loop over ~N_cells / 128k blocks, each vectorised
+        r1 = min(r0 + rows, ny)
+        s, e = r0 * nx, r1 * nx
+        if compact:
+            fl = np.arange(s, e, dtype=np.int64)
+            fl += np.take(near[1], near[0][s:e])  # the far cells' code is 0: themselves, replaced below
+        else:
+            fl = near[s:e].astype(np.int64)
+        p = pxy[src[fl]] if by_index else src[fl]
+        if compact:
+            a, b = np.searchsorted(fix_idx, (s, e))
+            p[fix_idx[a:b] - s] = fix_p[a:b]
+        p = p.view(np.float32).reshape(r1 - r0, nx, 2)
+        dx = np.subtract(p[:, :, 0], xc)  # contiguous temporaries: twice as fast as in place on p's strides
+        dy = np.subtract(p[:, :, 1], yc[r0:r1, None])
+        dx *= dx
+        dy *= dy
+        dx += dy
+        out = buf[(r0 // rows) % 2][:e - s] if in_place else D[s:e]
+        np.sqrt(dx, out=out.reshape(r1 - r0, nx))
+        if in_place:
+            if pending is not None:
+                D[pending[0]:pending[1]] = pending[2]
+            pending = (s, e, out)
+    if pending is not None:
+        D[pending[0]:pending[1]] = pending[2]
+    return D.reshape(ny, nx), psub
 
 
 _RING = 5  # the ring pass resolves cells whose nearest occupied cell is within 5 cells
@@ -602,6 +662,7 @@ _RING_LIMITS = {2: 0.6, 4: 0.45, 5: 0.3, 8: 0.2, 9: 0.15}  # before the offsets 
 _LIST_FRACTION = 0.05                                      # cells than this left, one full feature transform;
 #                                                            fewer than _LIST_FRACTION: on to the list of them
 _WINDOW_FRACTION = 0.5  # windows covering more of the grid than this: one full feature transform
+_RING_BLOCK = 1 << 17   # cells per block of rows in the ring pass: its few arrays stay in the cache
 
 
 def _feature_transform(occ, itype):
@@ -613,18 +674,23 @@ def _feature_transform(occ, itype):
     return fl.ravel()
 
 
+def _near_block(near, s, e):
+    """Flat indices (int64) of the nearest occupied cells of cells [s, e), from :func:`_nearest_codes`."""
+    if isinstance(near, np.ndarray):
+        return near[s:e].astype(np.int64)
+    code, off, fix_idx, fix_val = near
+    fl = np.arange(s, e, dtype=np.int64)
+    fl += np.take(off, code[s:e])
+    a, b = np.searchsorted(fix_idx, (s, e))
+    fl[fix_idx[a:b] - s] = fix_val[a:b]
+    return fl
+
+
 def _nearest_occupied(occ):
     """Nearest occupied cell of every cell of an occupancy grid, as scipy's feature transform gives it.
 
     The same flat indices as ``ndimage.distance_transform_edt(~occ, return_indices=True)`` (``jy * nx + jx``),
-    ties included: the nearest by Euclidean distance between cell centres, ties to the smaller column, then the
-    smaller row (how scipy's separable transform resolves them). Most cells lie within a few cells of an occupied
-    one: those are found by testing the offsets within 5 cells in that order (on the whole grid by shifted views
-    while more than 5 % of the cells are left, then on the list of those left); the others (the grid's margins
-    beyond the occupied rows and columns, holes) by scipy's transform on windows around them, kept where the
-    window holds the whole disc up to the distance found (so no nearer or tied cell lies outside it), else on
-    larger windows. An occupancy with many cells far from any occupied one takes scipy's transform on the whole
-    grid.
+    ties included (see :func:`_nearest_codes`).
 
     Parameters
     ----------
@@ -635,6 +701,34 @@ def _nearest_occupied(occ):
     -------
     ndarray of int32 (int64 for grids of 2**31 cells or more), shape (ny * nx,)
     """
+    n = occ.size
+    itype = np.int64 if n >= 2 ** 31 else np.int32
+    near = _nearest_codes(occ)
+    if isinstance(near, np.ndarray):
+        return near
+    out = np.empty(n, dtype=itype)
+    for s in range(0, n, 1 << 20):  # in blocks: the temporaries stay small
+        e = min(s + (1 << 20), n)
+        out[s:e] = _near_block(near, s, e)
+    return out
+
+
+def _nearest_codes(occ, occp=None):
+    """Nearest occupied cell of every cell of an occupancy grid, as scipy's feature transform gives it, in a
+    compact form: ``(code, off, fix_idx, fix_val)`` -- cell ``i``'s nearest is ``i + off[code[i]]``, except at the
+    sorted flat indices ``fix_idx`` (int64), whose nearest are ``fix_val`` (int64) -- or, where scipy's transform
+    ran on the whole grid, its flat indices (ny * nx,) of int32 (int64 for grids of 2**31 cells or more).
+
+    The nearest by Euclidean distance between cell centres, ties to the smaller column, then the smaller row (how
+    scipy's separable transform resolves them). Most cells lie within a few cells of an occupied one: those are
+    found by testing the offsets within 5 cells in that order (on the whole grid by shifted views, in blocks of
+    rows for each distance, while more than 5 % of the cells are left; then on the list of those left); the
+    others (the grid's margins beyond the occupied rows and columns, holes) by scipy's transform on windows around
+    them, kept where the window holds the whole disc up to the distance found (so no nearer or tied cell lies
+    outside it), else on larger windows. An occupancy with many cells far from any occupied one takes scipy's
+    transform on the whole grid. ``occp``, optional: ``occ`` with a margin of ``_RING`` empty cells, of which
+    ``occ`` may be a view.
+    """
     ny, nx = occ.shape
     n = ny * nx
     itype = np.int64 if n >= 2 ** 31 else np.int32
@@ -643,39 +737,51 @@ def _nearest_occupied(occ):
     R = _RING
     W = nx + 2 * R
     ptype = np.int64 if (ny + 2 * R) * W >= 2 ** 31 else np.int32
-    occp = np.zeros((ny + 2 * R, W), dtype=bool)
-    occp[R:ny + R, R:nx + R] = occ
+    if occp is None:
+        occp = np.zeros((ny + 2 * R, W), dtype=bool)
+        occp[R:ny + R, R:nx + R] = occ
     code = np.zeros((ny, nx), dtype=np.uint8)  # per cell: index of its nearest's offset in _RING_OFFSETS
     # cells beyond the occupied rows and columns (the grid's margins) go to the windows at once
     rows_any = np.flatnonzero(occ.any(axis=1))
     cols_any = np.flatnonzero(occ.any(axis=0))
     box = (int(rows_any[0]), int(rows_any[-1]), int(cols_any[0]), int(cols_any[-1]))
-    margin = np.ones((ny, nx), dtype=bool)
-    margin[box[0]:box[1] + 1, box[2]:box[3] + 1] = False
-    out = np.flatnonzero(margin).astype(itype, copy=False)
-    del margin
+    cols_out = np.r_[np.arange(box[2]), np.arange(box[3] + 1, nx)].astype(np.int64)
+    out = np.concatenate([np.arange(box[0] * nx, dtype=np.int64),
+                          (np.arange(box[0], box[1] + 1, dtype=np.int64)[:, None] * nx + cols_out).ravel(),
+                          np.arange((box[1] + 1) * nx, n, dtype=np.int64)])
     unres = ~occ
     unres[:box[0]], unres[box[1] + 1:], unres[:, :box[2]], unres[:, box[3] + 1:] = False, False, False, False
-    m = np.empty_like(unres)
-    mk = np.empty((ny, nx), dtype=np.uint8)
-    # the nearest offsets on the whole grid, by shifted views, while many cells are left
-    k, d2_prev = 1, 0
-    while k < len(_RING_OFFSETS):
-        dr, dc = _RING_OFFSETS[k]
-        d2 = dr * dr + dc * dc
-        if d2 != d2_prev:
-            d2_prev = d2
-            left = np.count_nonzero(unres)
-            if left <= _LIST_FRACTION * n:
-                break
-            if left > _RING_LIMITS.get(d2, _LIST_FRACTION if d2 > 2 else 1.0) * n:
-                return _feature_transform(occ, itype)  # many cells far from any occupied one: not worth it
-        sh = occp[R + dr:R + dr + ny, R + dc:R + dc + nx]
-        np.logical_and(unres, sh, out=m)
-        np.multiply(m.view(np.uint8), np.uint8(k), out=mk)
-        code += mk
-        unres ^= m
-        k += 1
+    # the nearest offsets on the whole grid, by shifted views, while many cells are left: one distance (its 4 or 8
+    # offsets) at a time, in blocks of rows
+    rows = max(1, _RING_BLOCK // nx)
+    starts = list(range(0, ny, rows))
+    m = np.empty((rows, nx), dtype=bool)
+    mk = np.empty((rows, nx), dtype=np.uint8)
+    groups = []
+    for k in range(1, len(_RING_OFFSETS)):
+        d2 = _RING_OFFSETS[k][0] ** 2 + _RING_OFFSETS[k][1] ** 2
+        if groups and groups[-1][0] == d2:
+            groups[-1][1].append(k)
+        else:
+            groups.append((d2, [k]))
+    k = len(_RING_OFFSETS)
+    for d2, ks in groups:  # a loop over the ~17 distances within the ring
+        left = np.count_nonzero(unres)
+        if left <= _LIST_FRACTION * n:
+            k = ks[0]
+            break
+        if left > _RING_LIMITS.get(d2, _LIST_FRACTION if d2 > 2 else 1.0) * n:
+            return _feature_transform(occ, itype)  # many cells far from any occupied one: not worth it
+        for r0 in starts:  # a loop over the blocks of rows
+            r1 = min(r0 + rows, ny)
+            ub, cb = unres[r0:r1], code[r0:r1]
+            mb, mkb = m[:r1 - r0], mk[:r1 - r0]
+            for kk in ks:  # the offsets at this distance, in scipy's tie order
+                dr, dc = _RING_OFFSETS[kk]
+                np.logical_and(ub, occp[R + dr + r0:R + dr + r1, R + dc:R + dc + nx], out=mb)
+                np.multiply(mb.view(np.uint8), np.uint8(kk), out=mkb)
+                cb += mkb
+                ub ^= mb
     del m, mk
     u = np.flatnonzero(unres).astype(itype, copy=False)
     del unres
@@ -693,22 +799,21 @@ def _nearest_occupied(occ):
         codef[u[hit]] = k
         miss = ~hit
         up, u = up[miss], u[miss]
-    off = np.array([dr * nx + dc for dr, dc in _RING_OFFSETS], dtype=itype)
-    near = np.empty(n, dtype=itype)
-    for s in range(0, n, 1 << 20):  # in blocks of rows: the temporaries stay small
-        e = min(s + (1 << 20), n)
-        np.add(np.arange(s, e, dtype=itype), np.take(off, codef[s:e]), out=near[s:e])
-    u = np.concatenate([u, out])
-    if len(u):
-        rr, cc = np.divmod(u.astype(np.int64), nx)
-        if not _far_cells(occ, rr, cc, near, itype, box):
-            fl = _feature_transform(occ, itype)
-            near[u] = fl[u]
-    return near
+    del occp, occf, up
+    off = np.array([dr * nx + dc for dr, dc in _RING_OFFSETS], dtype=np.int64)
+    fix_idx = np.concatenate([u.astype(np.int64), out])
+    fix_val = np.empty(len(fix_idx), dtype=np.int64)
+    if len(fix_idx):
+        rr, cc = np.divmod(fix_idx, nx)
+        if not _far_cells(occ, rr, cc, fix_val, box):
+            fix_val[:] = _feature_transform(occ, itype)[fix_idx]
+        order = np.argsort(fix_idx, kind="stable")
+        fix_idx, fix_val = fix_idx[order], fix_val[order]
+    return codef, off, fix_idx, fix_val
 
 
-def _far_cells(occ, rr, cc, near, itype, box):
-    """Fill ``near`` at the cells the ring pass left, from scipy's transform on windows.
+def _far_cells(occ, rr, cc, vals, box):
+    """Nearest occupied cells (flat indices) of the cells the ring pass left, from scipy's transform on windows.
 
     The cells beyond the occupied rows / columns (the grid's margins) take four strips along the grid's sides,
     the others blocks of ``2 x pad`` cells grown by ``pad``; a cell is kept where its window holds its whole disc
@@ -720,9 +825,8 @@ def _far_cells(occ, rr, cc, near, itype, box):
     occ : ndarray of bool, shape (ny, nx)
     rr, cc : ndarray of int64, shape (K,)
         The cells to fill.
-    near : ndarray, shape (ny * nx,)
-        Filled in place at ``rr * nx + cc``.
-    itype : numpy integer type of ``near``
+    vals : ndarray of int64, shape (K,)
+        Filled in place: the flat index of each cell's nearest occupied cell.
     box : (int, int, int, int)
         First and last occupied row, first and last occupied column.
 
@@ -734,6 +838,7 @@ def _far_cells(occ, rr, cc, near, itype, box):
     ny, nx = occ.shape
     rmin, rmax, cmin, cmax = box
     pad = 2 * _RING + 6
+    idx = np.arange(len(rr))
     while len(rr):
         if pad >= max(ny, nx):
             return False
@@ -782,10 +887,10 @@ def _far_cells(occ, rr, cc, near, itype, box):
                 ok &= (j + 1) ** 2 > d2
             if c1 < nx:
                 ok &= (c1 - c0 - j) ** 2 > d2
-            near[(rr[sel[ok]] * nx + cc[sel[ok]])] = ((fy[ok] + r0) * nx + fx[ok] + c0).astype(itype)
+            vals[idx[sel[ok]]] = (fy[ok] + r0) * nx + fx[ok] + c0
             fail.append(sel[~ok])
         fail = np.concatenate(fail) if fail else np.zeros(0, dtype=np.int64)
-        rr, cc = rr[fail], cc[fail]
+        rr, cc, idx = rr[fail], cc[fail], idx[fail]
         pad *= 2
     return True
 
@@ -805,26 +910,17 @@ def _tail_rate(v, st):
 
 def _tile_stats(ctx):
     """Per-tile spacing, gap scale and levels (grid units), the tail fit and the area calibration."""
-    D, D4, tc, ntx, nty, ntile = (ctx[k] for k in ("D", "D4", "tc", "ntx", "nty", "ntile"))
+    D, tc, ntx, nty, ntile = (ctx[k] for k in ("D", "tc", "ntx", "nty", "ntile"))
     c = ctx["c"]
     ntiles = nty * ntx
     area_t = float(tc * tc)
     nt = ntile.astype(np.float64)
     # --- histogram of log D per tile (area-based statistics, independent of the grid's resolution); the bins
-    # are the top bits of the float32 (exponent + 4 mantissa bits: 1/16 octave, piecewise log-linear)
-    b = np.maximum(D4, np.float32(_BIN_LO)).view(np.int32) >> 19
-    b -= np.int32(_BIN_BASE)
-    np.minimum(b, _NBINS - 2, out=b)
-    # cells outside the points' bounding box (the grid's margin and padding) are outside the footprint: they go
-    # to the last bin, which is dropped
-    ny, nx = D.shape
-    r0, r1, c0, c1 = ctx["bbox_cells"]
-    b2 = b.reshape(ny, nx)
-    b2[:r0], b2[r1:], b2[:, :c0], b2[:, c1:] = _NBINS - 1, _NBINS - 1, _NBINS - 1, _NBINS - 1
-    b += (np.arange(nty, dtype=np.int32)[:, None, None, None] * ntx
-          + np.arange(ntx, dtype=np.int32)[None, None, :, None]) * _NBINS
-    hist = np.bincount(b.ravel(), minlength=ntiles * _NBINS).reshape(ntiles, _NBINS)
-    del b, b2
+    # are the top bits of the float32 (exponent + 4 mantissa bits: 1/16 octave, piecewise log-linear). Cells
+    # outside the points' bounding box (the grid's margin and padding) are outside the footprint: they go to the
+    # last bin, which is dropped. One row of tiles at a time (the temporaries stay small), with each tile's max D
+    hist, dmax = _tile_histograms(D, tc, ctx["bbox_cells"])
+    hist = hist.reshape(ntiles, _NBINS)
     hist[:, -1] = 0
     ar = np.arange(ntiles)
 
@@ -907,13 +1003,9 @@ def _tile_stats(ctx):
 
     # --- per sub-tile mean distance over cells below r_o (the scale of the area level)
     ts = tc // _SUB
-    nsy, nsx = nty * _SUB, ntx * _SUB
-    D5 = D.reshape(nsy, ts, nsx, ts)
     r_o_sub = _blocks(r_o, _SUB)
-    low = D5 < r_o_sub[:, None, :, None]
-    nd_s = low.sum(axis=(1, 3))
-    sd_s = np.where(low, D5, np.float32(0)).sum(axis=(1, 3), dtype=np.float64)
-    del low
+    seed = np.empty(D.shape, dtype=bool)  # the seed mask {D >= r_o}, for the hole regions
+    nd_s, sd_s, core_r, core_c = _sub_tile_pass(D, ts, r_o_sub, seed, T, tc)  # and the candidate cores
     mean_t = _fill_nearest(np.where(valid, sd_s.reshape(nty, _SUB, ntx, _SUB).sum(axis=(1, 3)) /
                                     np.maximum(nd_s.reshape(nty, _SUB, ntx, _SUB).sum(axis=(1, 3)), 1), 0.0),
                            valid)
@@ -924,14 +1016,76 @@ def _tile_stats(ctx):
     # --- area level r_a = f x mean distance, f calibrated on synthetic holes in interior hole-free tiles
     inner = ndimage.minimum_filter(valid, size=3, mode="constant", cval=False)
     inner &= fp >= 0.9 * area_t
-    inner &= D4.max(axis=(1, 3)) <= T
+    inner &= dmax <= T
     f_area, n_cal = _calibrate_area(ctx, r_o, inner, mean_t, s * c)
     if f_area is None:
         f_area = _R_AREA
     r_a = np.minimum(f_area * mean_s, 0.95 * r_o_sub)
-    st.update({"g_eff": g_eff, "valid": valid, "s": s * c, "T": T, "r_o": r_o, "r_a": r_a, "f_area": f_area,
-               "n_cal": n_cal, "expected_false": expected_false, "k_bias": k_bias})
+    st.update({"g_eff": g_eff, "valid": valid, "s": s * c, "T": T, "r_o": r_o, "r_a": r_a, "seed": seed,
+               "cores": (core_r, core_c), "f_area": f_area, "n_cal": n_cal, "expected_false": expected_false,
+               "k_bias": k_bias})
     return st
+
+
+def _tile_histograms(D, tc, bbox_cells):
+    """Per tile of ``tc x tc`` cells: the histogram (nty, ntx, _NBINS) of the bins of D (the float32's top bits,
+    from ``_BIN_LO`` up; cells outside the rows / columns ``bbox_cells = (r0, r1, c0, c1)`` in the last bin) and
+    the largest D (nty, ntx). One row of tiles at a time."""
+    ny, nx = D.shape
+    nty, ntx = ny // tc, nx // tc
+    r0, r1, c0, c1 = bbox_cells
+    hist = np.empty((nty, ntx, _NBINS), dtype=np.int64)
+    dmax = np.empty((nty, ntx), dtype=np.float32)
+    colbin = ((np.arange(nx, dtype=np.int32) // tc) * _NBINS - _BIN_BASE).astype(np.int32)
+    top = _BIN_BASE + _NBINS - 1
+    for ti in range(nty):  # a loop over the rows of tiles, each vectorised
+        blk = D[ti * tc:(ti + 1) * tc]
+        dmax[ti] = blk.max(axis=0).reshape(ntx, tc).max(axis=1)
+        # the bits' order is the values' for floats >= 0 (and negative ones clip to the first bin), so clipping
+        # the shifted bits is max(D, _BIN_LO)'s bin, limited to the last but one
+        b = blk.view(np.int32) >> 19
+        np.clip(b, _BIN_BASE, top - 1, out=b)
+        a0, a1 = min(max(r0 - ti * tc, 0), tc), min(max(r1 - ti * tc, 0), tc)
+        b[:a0], b[a1:], b[:, :c0], b[:, c1:] = top, top, top, top
+        b += colbin
+        hist[ti] = np.bincount(b.ravel(), minlength=ntx * _NBINS).reshape(ntx, _NBINS)
+    return hist, dmax
+
+
+def _f32_round(t, *, up):
+    """float32 of float64 ``t`` rounded up (down): for every float32 x, ``x < t`` iff ``x < t32`` and ``x >= t``
+    iff ``x >= t32`` (rounded down: ``x > t`` iff ``x > t32``)."""
+    t = np.asarray(t, dtype=np.float64)
+    with np.errstate(over="ignore", invalid="ignore"):
+        t32 = t.astype(np.float32)
+        off = t32 < t if up else t32 > t
+    t32[off] = np.nextafter(t32[off], np.float32(np.inf if up else -np.inf))
+    return t32
+
+
+def _sub_tile_pass(D, ts, level, above, T, tc):
+    """One pass over D, a row of sub-tiles (``ts x ts`` cells) at a time. Per sub-tile: the number of cells with D
+    below ``level`` (nsy, nsx: one value a sub-tile) and the sum of their D (float64); the other cells
+    (D >= level) are set in ``above`` (ny, nx), the rest cleared. And the cells with D above ``T`` (one value a
+    tile of ``tc x tc`` cells), as rows and columns in row-major order."""
+    ny, nx = D.shape
+    nsy, nsx = ny // ts, nx // ts
+    nd = np.empty((nsy, nsx), dtype=np.int64)
+    sd = np.empty((nsy, nsx), dtype=np.float64)
+    rows, cols = [], []
+    # float32 thresholds giving the same comparisons with float32 D as the float64 ones (2x faster)
+    level32, T32 = _f32_round(level, up=True), _f32_round(T, up=False)
+    for si in range(nsy):  # a loop over the rows of sub-tiles, each vectorised
+        blk = D[si * ts:(si + 1) * ts]
+        low = blk < np.repeat(level32[si], ts)[None, :]
+        np.logical_not(low, out=above[si * ts:(si + 1) * ts])
+        # counts as uint8 sums (4x faster than over bool); D x low is D or +0 (D >= 0): the same sums as np.where
+        nd[si] = low.view(np.uint8).sum(axis=0, dtype=np.uint16).reshape(nsx, ts).sum(axis=1)
+        sd[si] = np.multiply(blk, low).sum(axis=0, dtype=np.float64).reshape(nsx, ts).sum(axis=1)
+        rr, cc = np.nonzero(blk > np.repeat(T32[si * ts // tc], tc)[None, :])
+        rows.append(rr + si * ts)
+        cols.append(cc)
+    return nd, sd, np.concatenate(rows), np.concatenate(cols)
 
 
 def _exact_tail(ctx, g_eff, valid, cap):
@@ -1145,46 +1299,67 @@ def _union_of_discs(seeds, mask, ro_cell, reach):
 def _find(ctx, st):
     """Hole labels (ny, nx): cores (exact D > T), their seed components of {D >= r_o} not touching the grid
     border, each grown to the union of empty discs of radius r_o cut to {D > r_a}."""
-    D, D4, tc = ctx["D"], ctx["D4"], ctx["tc"]
+    D, tc = ctx["D"], ctx["tc"]
     ny, nx = D.shape
     nty, ntx = ctx["nty"], ctx["ntx"]
     T, r_o, r_a = st["T"], st["r_o"], st["r_a"]
-    ti, a, tj, b = np.nonzero(D4 > T[:, None, :, None])
-    rows, cols = ti * tc + a, tj * tc + b
-    del ti, a, tj, b
+    seed = st.pop("seed")  # the seed mask {D >= r_o} and the candidate cores (D > T), from _tile_stats
+    rows, cols = st.pop("cores")
     rows, cols = _exact_cores(rows, cols, D, T, ctx["xy"], ctx["psub"], ctx["origin"], ctx["c"], tc, ntx, nty)
-    labels = np.zeros((ny, nx), dtype=np.int32)
     if len(rows) == 0:
-        return labels
-    lab, nlab = ndimage.label((D4 >= r_o[:, None, :, None]).reshape(ny, nx), structure=_EIGHT)
+        return np.zeros((ny, nx), dtype=np.int32), []
+    lab, nlab = ndimage.label(seed, structure=_EIGHT)
+    del seed
     out_tab = np.zeros(nlab + 1, dtype=bool)
     out_tab[np.unique(np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]]))] = True
     out_tab[0] = False
-    keep_tab = np.zeros(nlab + 1, dtype=bool)
-    keep_tab[lab[rows, cols]] = True
-    keep_tab[0] = False
-    keep_tab &= ~out_tab
-    kept = np.flatnonzero(keep_tab)
+    core_lab, first = np.unique(lab[rows, cols], return_index=True)
+    kept = ~out_tab[core_lab] & (core_lab > 0)
+    kept, first = core_lab[kept], first[kept]
     if len(kept) == 0:
-        return labels
-    relabel = np.zeros(nlab + 1, dtype=np.int32)
-    relabel[kept] = np.arange(1, len(kept) + 1, dtype=np.int32)
-    klab = relabel[lab]
+        return np.zeros((ny, nx), dtype=np.int32), []
     ts = tc // _SUB
     reach = int(np.ceil(float(r_o.max()))) + 1
+    windows = []
+    for lk, i in zip(kept, first):  # a loop over the holes
+        r0, r1, c0, c1 = _component_box(lab, lk, int(rows[i]), int(cols[i]))
+        windows.append((slice(max(r0 - reach, 0), min(r1 + reach, ny)), slice(max(c0 - reach, 0), min(c1 + reach, nx))))
+    # the component labels of the windows only; the labels' memory then holds the holes
+    lab_w = [lab[w].copy() for w in windows]
+    if lab.dtype == np.int32:
+        labels = lab
+        labels.fill(0)
+    else:
+        labels = np.zeros((ny, nx), dtype=np.int32)
+    del lab
     # one small window per detected hole: a loop over the holes (not the gaps), each step vectorised
-    for k, sl in enumerate(ndimage.find_objects(klab), start=1):
-        r0, r1 = max(sl[0].start - reach, 0), min(sl[0].stop + reach, ny)
-        c0, c1 = max(sl[1].start - reach, 0), min(sl[1].stop + reach, nx)
-        w = (slice(r0, r1), slice(c0, c1))
-        rr, cc = np.arange(r0, r1), np.arange(c0, c1)
+    for k, (lk, w, lw) in enumerate(zip(kept, windows, lab_w), start=1):
+        rr, cc = np.arange(w[0].start, w[0].stop), np.arange(w[1].start, w[1].stop)
         ra_w = r_a[(rr // ts)[:, None], (cc // ts)[None, :]]
         ro_w = r_o[(rr // tc)[:, None], (cc // tc)[None, :]]
-        mask = (D[w] > ra_w) & ~out_tab[lab[w]]
-        region = _union_of_discs(klab[w] == k, mask, ro_w, reach)
+        mask = (D[w] > ra_w) & ~out_tab[lw]
+        region = _union_of_discs(lw == lk, mask, ro_w, reach)
         region &= labels[w] == 0
         labels[w][region] = k
-    return labels
+    return labels, windows
+
+
+def _component_box(lab, k, r, c):
+    """Bounding box ``(r0, r1, c0, c1)`` (stops exclusive) of label ``k`` of ``lab``, an 8-connected component
+    holding cell (r, c), as ``ndimage.find_objects`` gives it, from windows around (r, c) grown until the label
+    no longer touches their sides inside the grid (a path out of a window crosses its sides): no pass over the
+    whole grid."""
+    ny, nx = lab.shape
+    r0, r1, c0, c1 = r, r + 1, c, c + 1
+    pad = 16
+    while True:  # a loop doubling the window's margin, a few times at most
+        R0, R1, C0, C1 = max(r0 - pad, 0), min(r1 + pad, ny), max(c0 - pad, 0), min(c1 + pad, nx)
+        m = lab[R0:R1, C0:C1] == k
+        rr, cc = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
+        r0, r1, c0, c1 = R0 + int(rr[0]), R0 + int(rr[-1]) + 1, C0 + int(cc[0]), C0 + int(cc[-1]) + 1
+        if (r0 > R0 or R0 == 0) and (r1 < R1 or R1 == ny) and (c0 > C0 or C0 == 0) and (c1 < C1 or C1 == nx):
+            return r0, r1, c0, c1
+        pad *= 2
 
 
 _D_SLACK = 1.5  # D (grid) <= D (exact) + sqrt(2) cells: the nearest occupied cell is at most one cell diagonal off
@@ -1214,10 +1389,18 @@ def _exact_cores(rows, cols, D, T, xy, psub, origin, c, tc, ntx, nty):
     return rows[ok], cols[ok]
 
 
-def _hole_table(labels, origin, c, D, g_tile, tc):
-    """Per-hole cells, centroid, bbox, depth (max D, grid units) and max D/g, vectorised over the holes."""
-    rr, cc = np.nonzero(labels)
-    lab = labels[rr, cc].astype(np.int64)
+def _hole_table(labels, origin, c, D, g_tile, tc, windows=None):
+    """Per-hole cells, centroid, bbox, depth (max D, grid units) and max D/g, vectorised over the holes.
+    ``windows``: per hole 1..K, a window (slice, slice) holding all its cells, so that the whole grid is not
+    scanned (each hole's cells in the same order, so the same sums)."""
+    if windows is None:
+        rr, cc = np.nonzero(labels)
+        lab = labels[rr, cc].astype(np.int64)
+    else:
+        parts = [np.nonzero(labels[w] == k) for k, w in enumerate(windows, start=1)]  # a loop over the holes
+        rr = np.concatenate([p[0] + w[0].start for p, w in zip(parts, windows)] + [np.zeros(0, np.intp)])
+        cc = np.concatenate([p[1] + w[1].start for p, w in zip(parts, windows)] + [np.zeros(0, np.intp)])
+        lab = np.repeat(np.arange(1, len(windows) + 1, dtype=np.int64), [len(p[0]) for p in parts])
     nh = int(lab.max()) if len(lab) else 0
     cells = np.bincount(lab, minlength=nh + 1)[1:]
     if nh == 0:
@@ -1282,7 +1465,8 @@ def grid_like(xy, *, boxes=6) -> bool:
     chosen = np.unique(index(xy[pick, 1], lo[1], ncy) * ncx + index(xy[pick, 0], lo[0], ncx))
     row_flag = np.zeros(ncy, dtype=bool)
     row_flag[chosen // ncx] = True
-    cand = np.flatnonzero(row_flag[index(xy[:, 1], lo[1], ncy)])
+    cand = np.concatenate([np.flatnonzero(row_flag[index(xy[s:s + _CHUNK, 1], lo[1], ncy)]) + s
+                           for s in range(0, len(xy), _CHUNK)])  # in chunks of points: small temporaries
     cell = index(xy[cand, 1], lo[1], ncy) * ncx + index(xy[cand, 0], lo[0], ncx)
     flag = np.zeros(ncx * ncy, dtype=bool)
     flag[chosen] = True
@@ -1317,13 +1501,14 @@ def _nn_stats(xy, cid, ncx, ncy, windows=12, seed=0, interior=False):
     neighbours is in the tree. Duplicated points are skipped (the nearest *distinct* neighbour counts)."""
     rng = np.random.default_rng(seed)
     n = len(xy)
-    pool = np.arange(n)
+    pool = None  # all points
     if interior:  # windows whose 8 neighbours lie inside the points' box: none of their neighbours is cut off
         cy, cx = np.divmod(cid, ncx)
         pool = np.flatnonzero((cy > 0) & (cy < ncy - 1) & (cx > 0) & (cx < ncx - 1))
         if len(pool) == 0:
-            pool = np.arange(n)
-    chosen = np.unique(cid[pool[rng.integers(0, len(pool), size=windows)]])
+            pool = None
+    pick = rng.integers(0, n if pool is None else len(pool), size=windows)
+    chosen = np.unique(cid[pick if pool is None else pool[pick]])
     cy, cx = np.divmod(chosen, ncx)
     flag = np.zeros(ncx * ncy, dtype=np.int8)
     for dy in (-1, 0, 1):
