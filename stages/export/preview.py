@@ -41,7 +41,14 @@ def _outline(pv, field: HeightField, hole_masks):
     return pts.contour([0.5], scalars="m")
 
 
-def _plot(path, panels, field, outline, title):
+def _markers(holes):
+    """(K, 3) points at the centroids of holes cut in a finer grid of their own (below the map's resolution: a
+    red dot each), or None."""
+    fine = [h.centroid for h in holes if h.field is not None]
+    return np.c_[np.asarray(fine, dtype=float), np.full(len(fine), 2e-3)] if fine else None
+
+
+def _plot(path, panels, field, outline, title, markers=None):
     pv = _pyvista()
     plotter = pv.Plotter(off_screen=True, shape=(1, len(panels)), window_size=(700 * len(panels), 640),
                          border=False)
@@ -55,6 +62,8 @@ def _plot(path, panels, field, outline, title):
                          scalar_bar_args={"title": "height"})
         if outline is not None and outline.n_points:
             plotter.add_mesh(outline.translate((0, 0, 1e-3), inplace=False), color="red", line_width=2)
+        if markers is not None:
+            plotter.add_points(markers, color="red", point_size=6, render_points_as_spheres=True)
         plotter.add_text(f"{label}{' — ' + title if k == 0 and title else ''}", font_size=10)
         plotter.view_xy()
         plotter.enable_parallel_projection()
@@ -64,16 +73,18 @@ def _plot(path, panels, field, outline, title):
 
 def render_hole_map(path, field: HeightField, holes, *, title=""):
     """PNG of the height field (local frame, viewed from +z) with the holes outlined in red (those smaller than
-    a cell, cut in a finer grid of their own, are below the map's resolution)."""
+    a cell, cut in a finer grid of their own, below the map's resolution: a red dot at each)."""
+    markers = _markers(holes)
     holes = [h for h in holes if h.field is None]
     outline = _outline(_pyvista(), field, [(h.window[0], h.window[1], h.mask) for h in holes]) if holes else None
-    _plot(path, [("height field", np.array(field.height))], field, outline, title)
+    _plot(path, [("height field", np.array(field.height))], field, outline, title, markers)
 
 
 def render_preview(path, scan_in, field: HeightField, holes, patches, repaired):
     """PNG: the height field before (holes empty) and after (patch heights in the hole cells), holes outlined;
-    holes smaller than a cell (cut in a finer grid of their own) are below the map's resolution."""
+    holes smaller than a cell (cut in a finer grid of their own) are below the map's resolution: a red dot each."""
     after = np.array(field.height)
+    markers = _markers(holes)
     holes = [h for h in holes if h.field is None]
     by_id = {h.id: h for h in holes}
     for p in patches:
@@ -85,7 +96,7 @@ def render_preview(path, scan_in, field: HeightField, holes, patches, repaired):
         sub[p.mask] = p.heights
     outline = _outline(_pyvista(), field, [(h.window[0], h.window[1], h.mask) for h in holes]) if holes else None
     name = scan_in.source.name if scan_in.source is not None else ""
-    _plot(path, [("before", np.array(field.height)), ("after", after)], field, outline, name)
+    _plot(path, [("before", np.array(field.height)), ("after", after)], field, outline, name, markers)
 
 
 def render_object_preview(path, scan_in, repaired, sites, *, views=3, mesh=None):

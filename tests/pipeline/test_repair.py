@@ -233,6 +233,12 @@ def test_holes_smaller_than_a_cell_are_filled_on_finer_cells():
     d = res.report["detection"]
     assert (d["found"], d["below_cell"], d["below_cell_cut"]) == (64, 45, 45)
     assert d["fine_cell"] == pytest.approx(res.report["frame"]["cell_size"] / 2)
+    # the preview marks each hole below its resolution by a dot at its centroid
+    from stages.export.preview import _markers
+
+    dots = _markers(res.holes)
+    assert dots.shape == (45, 3)
+    assert np.sort(dots[:, 0]).tolist() == np.sort([h.centroid[0] for h in res.holes if h.field is not None]).tolist()
     holes = res.report["holes"]
     assert len(holes) == 64 and all(h["status"] == "filled" and h["points_added"] >= 2 for h in holes)
     new = res.scan.points[len(xy):]
