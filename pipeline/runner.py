@@ -278,8 +278,11 @@ def _repair_local(found, pipe, say, timings, t_all, outdir, stem) -> RepairResul
     stitch = pipe["stitch"]
     if scan.is_mesh and stitch["fair"] and stitch["fair_compare"]:
         # per hole, 3D fairing where it re-fills the surface held out next to the hole better than its fill
+        from stages.fill.contract import one_blas_thread
+
         t = time.perf_counter()
-        found = replace(found, sites=[choose_fairing(s, by_id.get(s.id), fill) for s in found.sites])
+        with one_blas_thread():  # it re-runs fills: on one thread, as they ran
+            found = replace(found, sites=[choose_fairing(s, by_id.get(s.id), fill) for s in found.sites])
         timings["fill"] += time.perf_counter() - t
     say("stitching")
     t = time.perf_counter()

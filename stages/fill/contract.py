@@ -8,6 +8,7 @@ reason, so one bad hole never sinks a scan.
 
 from __future__ import annotations
 
+import contextlib
 import time
 
 import numpy as np
@@ -18,8 +19,8 @@ from stages.validate import auto_or, integer
 
 from .regions import CellRegion
 
-__all__ = ["FillStage", "ClippedSurface", "hole_region", "ring_points", "rim_plane", "sane_height_range",
-           "patch_measures", "method_params", "WORKERS"]
+__all__ = ["FillStage", "one_blas_thread", "ClippedSurface", "hole_region", "ring_points", "rim_plane",
+           "sane_height_range", "patch_measures", "method_params", "WORKERS"]
 
 #: every fill stage's option: how many holes of a scan are filled at once (``pipeline/fill_pool.py``)
 WORKERS = Option("workers", "auto", "processes filling a scan's holes at once: auto (one per core; 1 inside a "
@@ -78,6 +79,21 @@ def patch_measures(surface, region: CellRegion, plane):
     return {"volume": float(w @ z), "area": float(w @ np.sqrt(1.0 + np.einsum("ij,ij->i", g, g)))}
 
 
+@contextlib.contextmanager
+def one_blas_thread():
+    """Every OpenBLAS (numpy's, scipy's) on one thread within the block, then as before: what
+    :meth:`FillStage.run` fills on, and what work that re-runs fills outside it must run on too (the same bits
+    wherever it runs)."""
+    from .rbf_tension.kernel import _blas_set_local_threads
+
+    prev = _blas_set_local_threads(1)
+    try:
+        yield
+    finally:
+        if prev is not None:
+            _blas_set_local_threads(prev)
+
+
 class FillStage(Stage):
     """Base of every ``fill.*`` stage. Subclasses implement :meth:`fill`; each gets the ``workers`` option
     (:data:`WORKERS`) after its own."""
@@ -104,14 +120,8 @@ class FillStage(Stage):
         machine at load 4-5: 56 s against 98 s on two threads), holes filled at once keep to a core each
         (``pipeline/fill_pool.py``), and a fill gives the same bits wherever it runs (Dask starts the workers of
         ``scanmend batch`` with ``OPENBLAS_NUM_THREADS=1``)."""
-        from .rbf_tension.kernel import _blas_set_local_threads
-
-        prev = _blas_set_local_threads(1)
-        try:
+        with one_blas_thread():
             return self._run(scan, field, hole)
-        finally:
-            if prev is not None:
-                _blas_set_local_threads(prev)
 
     def _run(self, scan: Scan, field: HeightField, hole: Hole) -> Patch:
         from .biharmonic import FillBiharmonic  # the fallback, itself a FillStage
