@@ -58,9 +58,9 @@ class Site:
     fair_faces : ndarray, shape (F, 3), int64, or None
         The (welded) faces around the rim, from which the stitch can close the loop by 3D fairing: for a loop that
         is a height field in no frame, and for a mesh hole with a height field (see :func:`choose_fairing`).
-    fair_reason, fair_cv : str or None, dict or None
+    fair_reason, fair_cv, fair_laplace_beltrami : str or None, dict or None, bool
         Set by :func:`choose_fairing` when 3D fairing re-fills the known surface next to the hole better than its
-        fill: why, and the two errors.
+        fill: why, the errors, and which of the two fairings (:func:`stages.fill.fair.fair_loop`) does.
     rim_tilt : float or None
         Mean angle (degrees) of the rim's faces to the frame, for a hole with a height field.
     """
@@ -389,7 +389,7 @@ def _fairing_error(site: Site, idx, loc, centroid, *, laplace_beltrami):
 
     from stages.fill.auto import held_out_error
     from stages.fill.fair import fair_loop, heights_on_triangles
-    from stages.stitch import loop_edge_length, boundary_loops
+    from stages.stitch import boundary_loops, loop_edge_length
 
     pts = site.scan.points
     faces = np.asarray(site.scan.faces, dtype=np.int64)
