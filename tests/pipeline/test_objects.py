@@ -328,3 +328,24 @@ def test_inspect_lists_an_object_scans_holes_with_their_frames(tmp_path):
     steep = [h for h in out["holes"] if h["skip_reason"]]
     assert [h["skip_reason"].split(" (")[0] for h in steep] == ["3D fairing: steep in its own frame"]
     assert (tmp_path / "holes.png").stat().st_size > 10_000
+
+
+def test_a_cloud_hole_without_a_height_field_of_its_own_is_skipped_with_the_reason(monkeypatch):
+    # the two ways a cloud's hole finds no height field: too few neighbours face its frame, or its own height
+    # field shows no hole there; both cut here by hand (normals all edge-on, a detect that finds nothing)
+    import pipeline.objects as objects_mod
+
+    pts, _ = _sphere_cloud(20_000, [((0.0, 0.0, 1.0), 0.3)])
+    pipe = resolve_pipeline(None, settings={"project.frame": "local"})
+    edge_on = np.tile([1.0, 0.0, 0.0], (len(pts), 1))  # edge-on to the frame of a hole at the pole
+    with monkeypatch.context() as m:
+        m.setattr(objects_mod, "pca_normals", lambda p: edge_on)
+        (site,), _ = objects_mod.find_cloud_sites(Scan(points=pts), pipe["project"], pipe["detect"])
+    assert site.hole is None and site.skip_reason == "only 0 points around the hole face its frame"
+    with monkeypatch.context() as m:
+        m.setattr(type(pipe["detect"]), "detect", lambda self, scan, field: ([], {}))
+        (site,), _ = objects_mod.find_cloud_sites(Scan(points=pts), pipe["project"], pipe["detect"])
+    assert site.hole is None
+    assert site.skip_reason == "its gap is not a hole of its own height field (narrower than a cell)"
+    r = repair(Scan(points=pts), method="fill.biharmonic", settings={"project.frame": "local"})
+    assert [h["status"] for h in r.report["holes"]] == ["filled"]  # and untouched, the hole is filled
