@@ -21,8 +21,8 @@ from stages.project.local_frames import (edge_graph, face_normals, local_frame, 
 from stages.project.stage import frame_from_normal
 from stages.types import HeightField, Hole, Scan
 
-__all__ = ["Site", "find_sites", "find_cloud_sites", "wants_local_frames", "choose_fairing", "MIN_RADIUS_EDGES",
-           "CLOUD_FOLDED"]
+__all__ = ["Site", "find_sites", "find_cloud_sites", "wants_local_frames", "choose_fairing", "choose_fairing_operator",
+           "MIN_RADIUS_EDGES", "CLOUD_FOLDED"]
 
 # a cloud's folded cells: a closed object's two sheets fold most of them (the sample bunny as a cloud: 67 %, a
 # sphere: 88 %), a range image's depth steps some (the sample disparity map: 11 %), which one frame serves well
@@ -417,3 +417,45 @@ def _fairing_error(site: Site, idx, loc, centroid, *, laplace_beltrami):
     if ok.mean() < FAIR_COVER:
         return None
     return held_out_error(site.field, idx[ok], z[ok] - loc[idx[ok], 2])[0]
+
+
+def choose_fairing_operator(site: Site, points, welded_faces) -> Site:
+    """For a mesh hole closed by 3D fairing because it has no height field (``site.skip_reason`` and
+    ``site.fair_faces`` set): ``site`` marked to fair with the Laplace-Beltrami operator
+    (``fair_laplace_beltrami``, ``fair_cv``) when that re-fills a band of its ring better than per-vertex means.
+
+    The band problem in 3D (no frame needed): the vertices within ``b`` rings of the rim held out (``b`` a quarter
+    of the hole's radius in edge lengths, 1 to 6, as fill.auto's band), the grown loop faired by each operator, the
+    RMS distance of the held-out vertices to each patch compared. On the object benchmark's 4 such holes it chose
+    as the truth would: Laplace-Beltrami for the bunny's folded one (in the hole 6.5e-4 against 1.84e-3 of the
+    diagonal), means round the bone's thin parts (4.3e-3 against 1.2e-2 overall).
+    """
+    from stages.fill.fair import distance_to_triangles, fair_loop
+    from stages.stitch import boundary_loops, loop_edge_length
+
+    if site.skip_reason is None or site.fair_faces is None or len(site.rim) < 3:
+        return site
+    rim = site.rim
+    b = int(np.clip(round(0.25 * len(rim) / (2 * np.pi)), 1, 6))
+    near = faces_near(welded_faces, rim, rings=b + 3)
+    held = np.setdiff1d(np.unique(faces_near(near, rim, rings=b)), rim)
+    annulus = near[~np.isin(near, held).any(axis=1)]
+    rim_next = np.unique(faces_near(near, rim, rings=b + 1))
+    loops = [lp for lp in boundary_loops(annulus)
+             if len(lp) >= 3 and len(np.unique(lp)) == len(lp) and np.isin(lp, rim_next).all()]
+    if not loops or not len(held):
+        return site
+    loop = max(loops, key=len)  # the grown hole's loop (the band's outer side)
+    edge = loop_edge_length(points[rim])
+    errors = {}
+    for lb in (False, True):
+        try:
+            inner, tri = fair_loop(points, faces_near(annulus, loop, rings=2), loop, edge=edge, laplace_beltrami=lb)
+        except (ValueError, RuntimeError):
+            return site
+        d = distance_to_triangles(points[held], np.r_[points[loop], inner], tri)
+        errors[lb] = float(np.sqrt(np.mean(d * d)))
+    if not errors[True] < errors[False]:
+        return site
+    return replace(site, fair_laplace_beltrami=True,
+                   fair_cv={"band_rmse_laplace_beltrami": errors[True], "band_rmse_means": errors[False]})

@@ -13,7 +13,7 @@ from stages.types import HeightField, Hole, Patch, Scan
 
 from .config import DEFAULT_CONFIG, Pipeline, build_pipeline, load_config
 from .fill_pool import fill_holes
-from .objects import choose_fairing, find_cloud_sites, find_sites, wants_local_frames
+from .objects import choose_fairing, choose_fairing_operator, find_cloud_sites, find_sites, wants_local_frames
 
 __all__ = ["RepairResult", "InspectResult", "resolve_pipeline", "inspect", "repair", "FOLDED_WARN"]
 
@@ -281,8 +281,13 @@ def _repair_local(found, pipe, say, timings, t_all, outdir, stem) -> RepairResul
         from stages.fill.contract import one_blas_thread
 
         t = time.perf_counter()
+        from stages.project.local_frames import weld
+
+        welded = weld(scan.points)[np.asarray(scan.faces, dtype=np.int64)]
         with one_blas_thread():  # it re-runs fills: on one thread, as they ran
-            found = replace(found, sites=[choose_fairing(s, by_id.get(s.id), fill) for s in found.sites])
+            found = replace(found, sites=[
+                choose_fairing_operator(s, scan.points, welded) if s.skip_reason is not None
+                else choose_fairing(s, by_id.get(s.id), fill) for s in found.sites])
         timings["fill"] += time.perf_counter() - t
     say("stitching")
     t = time.perf_counter()
@@ -299,8 +304,15 @@ def _repair_local(found, pipe, say, timings, t_all, outdir, stem) -> RepairResul
                          params={"fairing_cv": site.fair_cv}, target={}, achieved={},
                          seconds=0.0 if p is None else p.seconds, points_added=added)
         elif site.skip_reason is not None and note.get("fair"):
-            entry.update(method="stitch (3D fairing)", status="fallback", reason=f"{site.skip_reason}; {note['note']}",
-                         params={}, target={}, achieved={}, seconds=0.0, points_added=added)
+            how = ""
+            if site.fair_laplace_beltrami:  # choose_fairing_operator: it re-filled a band of the ring better
+                cv = site.fair_cv
+                how = (f" (by the Laplace-Beltrami operator, which re-fills a band of the ring better: RMS "
+                       f"{cv['band_rmse_laplace_beltrami']:.3g} against {cv['band_rmse_means']:.3g})")
+            entry.update(method="stitch (3D fairing)", status="fallback",
+                         reason=f"{site.skip_reason}; {note['note']}{how}",
+                         params={"fairing_cv": site.fair_cv} if site.fair_cv else {}, target={}, achieved={},
+                         seconds=0.0, points_added=added)
         elif site.skip_reason is not None:
             reason = f"{site.skip_reason}; {note['note']}" if note.get("note") else site.skip_reason
             entry.update(method=None, status="skipped", reason=reason, params={}, target={}, achieved={},

@@ -24,6 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a source checkout
 
+from stages.fill.fair import _point_triangle_distance  # noqa: E402
 from stages.stitch import boundary_edges, boundary_loops, edge_manifold  # noqa: E402
 
 __all__ = ["ObjectMesh", "sphere", "torus", "rounded_box", "bunny", "cut_ball_holes", "choose_hole_centres",
@@ -344,36 +345,6 @@ def triangle_distance(vertices, faces, points, *, chunk=4096):
         d = _point_triangle_distance(q[:, None, :], a, b, c)
         out[s:s + chunk] = d.min(axis=1)
     return out
-
-
-def _point_triangle_distance(p, a, b, c):
-    """Distance from p to triangle abc, broadcasting over leading axes (Ericson, Real-Time Collision Detection)."""
-    ab, ac, ap = b - a, c - a, p - a
-    d1, d2 = (ab * ap).sum(-1), (ac * ap).sum(-1)
-    bp = p - b
-    d3, d4 = (ab * bp).sum(-1), (ac * bp).sum(-1)
-    cp = p - c
-    d5, d6 = (ab * cp).sum(-1), (ac * cp).sum(-1)
-    va = d3 * d6 - d5 * d4
-    vb = d5 * d2 - d1 * d6
-    vc = d1 * d4 - d3 * d2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        denom = va + vb + vc
-        v = np.where(denom != 0, vb / denom, 0.0)
-        w = np.where(denom != 0, vc / denom, 0.0)
-        closest = a + ab * v[..., None] + ac * w[..., None]  # inside the face
-        # edges
-        t_ab = np.clip(np.where(d1 - d3 != 0, d1 / (d1 - d3), 0.0), 0, 1)
-        t_ac = np.clip(np.where(d2 - d6 != 0, d2 / (d2 - d6), 0.0), 0, 1)
-        t_bc = np.clip(np.where((d4 - d3) + (d5 - d6) != 0, (d4 - d3) / ((d4 - d3) + (d5 - d6)), 0.0), 0, 1)
-    on_ab = a + ab * t_ab[..., None]
-    on_ac = a + ac * t_ac[..., None]
-    on_bc = b + (c - b) * t_bc[..., None]
-    cands = [closest, on_ab, on_ac, on_bc]
-    inside = (va >= 0) & (vb >= 0) & (vc >= 0)
-    dist = [np.linalg.norm(p - x, axis=-1) for x in cands]
-    dist[0] = np.where(inside, dist[0], np.inf)
-    return np.minimum.reduce(dist)
 
 
 def bunny():

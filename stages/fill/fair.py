@@ -15,7 +15,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.linalg import spsolve
 
-__all__ = ["fair_loop", "faces_near", "heights_on_triangles"]
+__all__ = ["fair_loop", "faces_near", "heights_on_triangles", "distance_to_triangles"]
 
 # after the solve with uniform weights, REWEIGHT solves with cotangent weights at the last positions, each step
 # taken half way (DAMP): undamped, the re-solves oscillate. On bone.ply's three holes: 7.1e-3 of the diagonal
@@ -234,3 +234,49 @@ def heights_on_triangles(vertices, faces, xy, *, chunk=1 << 20):
         jj = j[k]
         out[s + k] = a[jj, 2] + u[k, jj] * dz1[jj] + w[k, jj] * dz2[jj]
     return out
+
+
+def distance_to_triangles(points, vertices, faces, *, chunk=1 << 20):
+    """Exact unsigned distance from each of ``points`` (K, 3) to the nearest of the triangles ``faces`` (F, 3) of
+    ``vertices`` (V, 3), every triangle tried (for a patch's few hundred faces), shape (K,)."""
+    p = np.atleast_2d(np.asarray(points, dtype=np.float64))
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    if not len(f):
+        return np.full(len(p), np.inf)
+    a, b, c = v[f[:, 0]][None], v[f[:, 1]][None], v[f[:, 2]][None]
+    out = np.empty(len(p))
+    step = max(1, int(chunk) // len(f))
+    for s in range(0, len(p), step):
+        out[s:s + step] = _point_triangle_distance(p[s:s + step, None, :], a, b, c).min(axis=1)
+    return out
+
+
+def _point_triangle_distance(p, a, b, c):
+    """Distance from p to triangle abc, broadcasting over leading axes (Ericson, Real-Time Collision Detection)."""
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = (ab * ap).sum(-1), (ac * ap).sum(-1)
+    bp = p - b
+    d3, d4 = (ab * bp).sum(-1), (ac * bp).sum(-1)
+    cp = p - c
+    d5, d6 = (ab * cp).sum(-1), (ac * cp).sum(-1)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        denom = va + vb + vc
+        v = np.where(denom != 0, vb / denom, 0.0)
+        w = np.where(denom != 0, vc / denom, 0.0)
+        closest = a + ab * v[..., None] + ac * w[..., None]  # inside the face
+        # edges
+        t_ab = np.clip(np.where(d1 - d3 != 0, d1 / (d1 - d3), 0.0), 0, 1)
+        t_ac = np.clip(np.where(d2 - d6 != 0, d2 / (d2 - d6), 0.0), 0, 1)
+        t_bc = np.clip(np.where((d4 - d3) + (d5 - d6) != 0, (d4 - d3) / ((d4 - d3) + (d5 - d6)), 0.0), 0, 1)
+    on_ab = a + ab * t_ab[..., None]
+    on_ac = a + ac * t_ac[..., None]
+    on_bc = b + (c - b) * t_bc[..., None]
+    cands = [closest, on_ab, on_ac, on_bc]
+    inside = (va >= 0) & (vb >= 0) & (vc >= 0)
+    dist = [np.linalg.norm(p - x, axis=-1) for x in cands]
+    dist[0] = np.where(inside, dist[0], np.inf)
+    return np.minimum.reduce(dist)

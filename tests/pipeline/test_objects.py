@@ -349,3 +349,24 @@ def test_a_cloud_hole_without_a_height_field_of_its_own_is_skipped_with_the_reas
     assert site.skip_reason == "its gap is not a hole of its own height field (narrower than a cell)"
     r = repair(Scan(points=pts), method="fill.biharmonic", settings={"project.frame": "local"})
     assert [h["status"] for h in r.report["holes"]] == ["filled"]  # and untouched, the hole is filled
+
+
+def test_a_hole_without_a_height_field_is_faired_by_the_operator_that_re_fills_its_band_better():
+    from dataclasses import replace
+
+    from pipeline.objects import choose_fairing_operator
+
+    pipe = resolve_pipeline(None)
+    # a sphere's hole, taken as one with no height field: the Laplace-Beltrami operator re-fills its band better
+    # (measured RMS 6.5e-4 against 1.2e-3 by per-vertex means)
+    v, f, _ = _cut(objects.sphere(subdivisions=4), [0.3], 1)
+    (site,), _ = find_sites(Scan(points=v, faces=f), pipe["project"], pipe["detect"])
+    site = replace(site, skip_reason="no height field (taken so here)")
+    chosen = choose_fairing_operator(site, v, weld(v)[f])
+    cv = chosen.fair_cv
+    assert chosen.fair_laplace_beltrami and 0 < cv["band_rmse_laplace_beltrami"] < cv["band_rmse_means"]
+    # round a thin slab's edge per-vertex means do: the site is left as it was
+    box = objects.rounded_box(half_extents=(1.0, 1.0, 0.06), radius=0.05, resolution=40)
+    v, f, _ = objects.cut_ball_holes(box.vertices, box.faces, np.array([[1.0, 0.0, 0.0]]), [0.25])
+    (site,), _ = find_sites(Scan(points=v, faces=f), pipe["project"], pipe["detect"])
+    assert site.skip_reason is not None and choose_fairing_operator(site, v, weld(v)[f]) is site
