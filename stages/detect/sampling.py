@@ -17,8 +17,9 @@ Everything is decided on D(x), the distance from x to the nearest point (the rad
 centred at x), on a fine grid, relative to what the *local* sampling leaves empty.
 
 1. Grid and D. Cell = 0.9 x the local spacing of the densest 10 % of the points (0.55 x for regular sampling:
-   nearest-neighbour distance CV < 0.35, i.e. grids, jittered grids, scanlines; exactly gridded input uses its
-   pitch, see below). Each occupied cell keeps one of its points; every cell takes its nearest occupied cell
+   nearest-neighbour distance CV < 0.35, i.e. grids, jittered grids, scanlines; 0.75 x for regular sampling with
+   anisotropic neighbour offsets, scanlines, see "Cost"; exactly gridded input uses its pitch, see below). Each
+   occupied cell keeps one of its points; every cell takes its nearest occupied cell
    (``ndimage.distance_transform_edt``'s feature transform, ties included; computed by a ring search where the
    nearest is within 5 cells, the transform itself on windows elsewhere) and D is the distance from the cell
    centre to that cell's point. This over-estimates the exact distance by at most sqrt(2) cells; every decision
@@ -76,7 +77,26 @@ seed labels' memory. The results are those of the whole-grid computation to the 
 thresholds, tail fit: checked on the test clouds, ``bench_detect.py``'s and the sample scans). 10 M points,
 in-process best of 3 at load 1-2, against the whole-grid code: random (Poisson, 15 M cells) 1.95-2.17 ->
 1.44-1.57 s, traced peak 392 -> 256 MiB; scanlines 1 x 5, two swaths (57 M cells) 5.83-6.25 -> 2.65-2.78 s,
-1411 -> 546 MiB.
+1411 -> 546 MiB. The points' sub-tile indices (4 bytes a point) are let go once the cores are checked, before the
+labels are formed (the peak on scanlines: 546 -> 508 MiB). ``grid_like`` finds the points of its boxes a chunk of
+points at a time (their rows once, the columns of the candidates within the chunk): the same points in the same
+order, 10 M random 0.195 -> 0.154 s.
+
+Scanlines take a coarser cell. The fine cell of regular sampling (0.55 x) makes the cores (exact D > T) of a grid's
+smallest holes, discs ~0.3 pitch across, hold a cell centre. On scanlines the densest 10 % of the points are where
+swaths overlap, so that cell is 0.39 x a single swath's spacing, ~6 cells a point (10 M points at 1 x 5, two swaths:
+57 M cells). Regular sampling with anisotropic neighbour offsets (anisotropy >= 1.5 in the 12 windows; grids 1.0,
+1 x 5 scanlines 2.3-2.9) takes 0.75 x: ~0.53 x a single swath's spacing (a grid's resolution) and 0.75 x in the
+overlaps, where T (the min_spacings floor, 1.5 spacings) is 2 cells. Square cells keep every step's isotropic
+metric (ring offsets, scipy's ties, discs, k-d trees) whatever the lines' direction, so no rotation into their
+frame is needed; rectangular cells would need the metric in each of those steps. Where the windows all fall in
+overlaps (which can look isotropic) the 0.55 x cell stays. Measured against 0.55 x: the test cloud's 12 holes
+(radius 4-20, one swath and overlap) all found, 0 false, areas / true 0.77-1.25 (0.85-1.21); 4 M scanlines of
+``bench_detect.py`` 3/3, 0 false; discs just above the floor (radius 1.6-2.5 local spacings, 1 x 5 and 1 x 8 lines,
+axis-aligned and rotated 0.5 rad, 8 clouds) 54/64 found (58/64), 6 false holes on 1 x 8 lines (10); 14 hole-free
+clouds of 1-2 M points (1 x 4 to 1 x 10, rotated 0-1.2 rad) 1 false hole (2), all at the ragged ends of rotated lines
+(edge tiles' statistics), none inside. 10 M scanlines, in-process best of 3 at load 0.4-0.8: 2.71 -> 1.60 s, traced
+peak 508 -> 280 MiB (32 M cells).
 
 Measured false-hole rates, areas and timings: ``benchmarks/bench_detect.py`` -> ``benchmarks/results/detect.md``.
 """
@@ -100,6 +120,7 @@ _SUB = 4                        # sub-tiles per tile side for the area level
 _CAL_TILES = 12                 # tiles with a synthetic hole for the area-level calibration
 _CELL = 0.9                     # detection cell, in local spacings of the densest 10 % of the points ...
 _CELL_REGULAR = 0.55            # ... finer for regular sampling, where holes of 3 spacings are detectable
+_CELL_ANISO = 0.75              # ... and 0.75 x for anisotropic regular sampling (scanlines), see the docstring
 _REGULAR_CV = 0.35              # NN-distance coefficient of variation below which sampling is 'regular'
 _GRID_ANISOTROPY = 1.5          # neighbour-offset anisotropy below which regular sampling is grid-like
 _MARGIN = 4                     # empty cells of margin around the points' bounding box
@@ -185,7 +206,7 @@ class SamplingHoles:
         Diagnostic: angle (radians, from +x) of the principal neighbour-offset direction.
     regular : bool
         Whether the sampling was judged regular (nearest-neighbour distance CV < 0.35: grids, jittered grids,
-        scanlines), which selects the finer detection cell.
+        scanlines), which selects the finer detection cell (0.55 x; 0.75 x with ``anisotropy`` >= 1.5).
     nn_cv : float
         Coefficient of variation of the nearest-neighbour distance (0.52 for Poisson sampling).
     distance : ndarray of float32, shape (ny, nx), or None
@@ -268,9 +289,10 @@ def detect_sampling_holes(xy, *, cell=None, false_rate=1e-6, min_spacings=3.0, t
     xy : array_like, shape (N, 2)
         Point coordinates in the local plane, N >= 3, finite.
     cell : float, optional
-        Detection grid cell. Default: 0.9 x (0.55 x for regular sampling) the local spacing of the densest 10 %
-        of the points, enlarged if needed so the grid has at most ``max_cells`` cells; for gridded input, the
-        grid pitch. Giving ``cell`` forces the statistical (non-gridded) path.
+        Detection grid cell. Default: 0.9 x (0.55 x for regular sampling, 0.75 x for regular sampling with
+        anisotropic neighbour offsets: scanlines) the local spacing of the densest 10 % of the points, enlarged
+        if needed so the grid has at most ``max_cells`` cells; for gridded input, the grid pitch. Giving ``cell``
+        forces the statistical (non-gridded) path.
     false_rate : float, optional
         Target expected number of false (chance) holes per point; default 1e-6 (1 per million points, so that
         at most 3 per million holds with margin).
@@ -516,7 +538,10 @@ def _statistical(xy, box, *, cell, false_rate, min_spacings, tile_points, max_ce
     med_nn, nn_cv, aniso, direction = _nn_stats(xy, cid, ncx, ncy)
     del cid
     regular = nn_cv < _REGULAR_CV
-    c = float(cell) if cell is not None else (_CELL_REGULAR if regular else _CELL) / np.sqrt(rho_hi)
+    # regular sampling whose neighbour offsets are anisotropic (scanlines) takes a coarser cell; grid-like sampling
+    # (and scanlines whose windows all fall where swaths overlap and look isotropic) keeps the finer one
+    factor = (_CELL_ANISO if not aniso < _GRID_ANISOTROPY else _CELL_REGULAR) if regular else _CELL
+    c = float(cell) if cell is not None else factor / np.sqrt(rho_hi)
     need = (ext[0] / c + 2 * _MARGIN + 1) * (ext[1] / c + 2 * _MARGIN + 1)
     if need > max_cells:
         c *= float(np.sqrt(need / max_cells)) * 1.01
@@ -537,6 +562,7 @@ def _statistical(xy, box, *, cell, false_rate, min_spacings, tile_points, max_ce
     ctx = dict(bbox_cells=bbox_cells, D=D, xy=xy, psub=psub, nsub=nsub, regular=bool(regular),
                origin=origin, c=c, tc=tc, ntx=ntx, nty=nty, ntile=ntile,
                n=n, false_rate=false_rate, min_spacings=min_spacings, tile_points=tp)
+    del psub  # held by ctx alone: _find drops it before the labels are formed
     st = _tile_stats(ctx)
     labels, windows = _find(ctx, st)
 
@@ -1305,7 +1331,8 @@ def _find(ctx, st):
     T, r_o, r_a = st["T"], st["r_o"], st["r_a"]
     seed = st.pop("seed")  # the seed mask {D >= r_o} and the candidate cores (D > T), from _tile_stats
     rows, cols = st.pop("cores")
-    rows, cols = _exact_cores(rows, cols, D, T, ctx["xy"], ctx["psub"], ctx["origin"], ctx["c"], tc, ntx, nty)
+    rows, cols = _exact_cores(rows, cols, D, T, ctx["xy"], ctx.pop("psub"), ctx["origin"], ctx["c"], tc, ntx, nty)
+    # the points' sub-tiles are not needed past here: their memory (4 bytes a point) is free for the labels
     if len(rows) == 0:
         return np.zeros((ny, nx), dtype=np.int32), []
     lab, nlab = ndimage.label(seed, structure=_EIGHT)
@@ -1465,13 +1492,17 @@ def grid_like(xy, *, boxes=6) -> bool:
     chosen = np.unique(index(xy[pick, 1], lo[1], ncy) * ncx + index(xy[pick, 0], lo[0], ncx))
     row_flag = np.zeros(ncy, dtype=bool)
     row_flag[chosen // ncx] = True
-    cand = np.concatenate([np.flatnonzero(row_flag[index(xy[s:s + _CHUNK, 1], lo[1], ncy)]) + s
-                           for s in range(0, len(xy), _CHUNK)])  # in chunks of points: small temporaries
-    cell = index(xy[cand, 1], lo[1], ncy) * ncx + index(xy[cand, 0], lo[0], ncx)
     flag = np.zeros(ncx * ncy, dtype=bool)
     flag[chosen] = True
-    keep = flag[cell]
-    near, cell = cand[keep], cell[keep]
+    near, cell = [], []
+    for s in range(0, len(xy), _CHUNK):  # in chunks of points: small temporaries, gathers within the chunk
+        row = index(xy[s:s + _CHUNK, 1], lo[1], ncy)
+        cand = np.flatnonzero(row_flag[row])
+        cc = row[cand] * ncx + index(xy[cand + s, 0], lo[0], ncx)
+        keep = flag[cc]
+        near.append(cand[keep] + s)
+        cell.append(cc[keep])
+    near, cell = np.concatenate(near), np.concatenate(cell)
     order = np.argsort(cell, kind="stable")
     near, cell = near[order], cell[order]
     starts = np.searchsorted(cell, chosen)

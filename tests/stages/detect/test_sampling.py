@@ -4,7 +4,8 @@ known holes (fixed seeds).
 "True area" of a hole: the removed shape's area for Poisson-type sampling (the estimator cannot know how many
 points a disc happened to hold); for regular sampling (scanlines, jittered grids) also the area the sampling
 resolves, the area of the removed points' Voronoi cells (a disc of 4 spacings cut from scanlines 5 spacings
-apart removes whole line segments; see the module docstring of stages/detect/sampling.py). Both are reported; the tests use the one named.
+apart removes whole line segments; see the module docstring of stages/detect/sampling.py). Both are reported; the
+tests use the one named.
 """
 
 from __future__ import annotations
@@ -152,6 +153,8 @@ def test_scanlines_two_swaths():
     res = detect_sampling_holes(xy)
     structure(res, len(xy))
     assert res.regular and res.anisotropy > 1.5
+    # anisotropic regular sampling takes the coarser cell: 0.75 x the overlap's spacing 1/sqrt(0.4) (0.55 x: 0.87)
+    assert 1.0 < res.cell < 1.3
     ratio, _ = check(res, shapes, [sh.area for sh in shapes], max_false=0)
     vor = synth.voronoi_areas(shapes)
     check(res, shapes, vor, max_false=0)
