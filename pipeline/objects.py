@@ -312,7 +312,7 @@ def choose_fairing(site: Site, patch, fill) -> Site:
     there (a rounded box's two holes: 3x fairing's on the band, a third of it in the hole), where fill.auto's
     candidates fit robust centre heights.
     """
-    from stages.fill.auto import CANDIDATES, cross_validation_problems, held_out_error, score
+    from stages.fill.auto import CANDIDATES, cross_validation_problems, held_out_error, score, usable_problem
 
     if (fill.name != "fill.auto" or site.hole is None or site.skip_reason is not None or site.fair_faces is None
             or site.scan is None or not site.scan.is_mesh or patch is None or patch.surface is None
@@ -334,7 +334,7 @@ def choose_fairing(site: Site, patch, fill) -> Site:
     stage = STAGES[name](**opts)
     fair_errors = {False: [], True: []}  # per fairing operator (Laplace-Beltrami or not): its errors
     for j, (ph, idx, masked, _) in enumerate(problems):
-        if not (len(idx) and len(ph.ring_indices) >= 3):  # not a usable problem (fill.auto's rule)
+        if not usable_problem(problems[j]):
             fill_errors[j] = None
             for errs in fair_errors.values():
                 errs.append(None)
@@ -348,9 +348,8 @@ def choose_fairing(site: Site, patch, fill) -> Site:
         for lb, errs in fair_errors.items():
             errs.append(_fairing_error(site, idx, loc, ph.centroid, laplace_beltrami=lb))
     fill_score = score(fill_errors, problems)
-    scores = {lb: score(errs, problems) if all(e is not None for e, (ph, idx, _, _) in zip(errs, problems)
-                                               if len(idx) and len(ph.ring_indices) >= 3) else float("inf")
-              for lb, errs in fair_errors.items()}
+    scores = {lb: score(errs, problems) if all(e is not None for e, p in zip(errs, problems) if usable_problem(p))
+              else float("inf") for lb, errs in fair_errors.items()}
     lb = min(scores, key=lambda k: (scores[k], k))
     fair_score = scores[lb]
     if not fair_score < fill_score:
@@ -430,13 +429,14 @@ def choose_fairing_operator(site: Site, points, welded_faces) -> Site:
     as the truth would: Laplace-Beltrami for the bunny's folded one (in the hole 6.5e-4 against 1.84e-3 of the
     diagonal), means round the bone's thin parts (4.3e-3 against 1.2e-2 overall).
     """
+    from stages.fill.auto import band_width
     from stages.fill.fair import distance_to_triangles, fair_loop
     from stages.stitch import boundary_loops, loop_edge_length
 
     if site.skip_reason is None or site.fair_faces is None or len(site.rim) < 3:
         return site
     rim = site.rim
-    b = int(np.clip(round(0.25 * len(rim) / (2 * np.pi)), 1, 6))
+    b = band_width(len(rim) / (2 * np.pi))  # fill.auto's rule, the radius in edge lengths
     near = faces_near(welded_faces, rim, rings=b + 3)
     held = np.setdiff1d(np.unique(faces_near(near, rim, rings=b)), rim)
     annulus = near[~np.isin(near, held).any(axis=1)]

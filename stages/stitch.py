@@ -297,11 +297,7 @@ class Stitch(Stage):
         new_scan_pts = field.frame.to_scan(new_local)
         points = np.concatenate([scan.points, new_scan_pts])
         if faces is None:
-            # the projection's own local coordinates of the scan's points where the field keeps them (the same
-            # numbers: 0.15-0.3 s fewer at 10 M points)
-            own = field.local_xy if field.local_xy is not None and len(field.local_xy) == len(scan.points) else None
-            local_xy = np.concatenate([field.frame.to_local(scan.points)[:, :2] if own is None else own,
-                                       new_local[:, :2]])
+            local_xy = np.concatenate([field.points_xy(scan.points), new_local[:, :2]])
             faces = triangulate_cloud(local_xy, max_edge=self["max_edge"] * field.cell_size,
                                       min_angle_deg=self["min_angle"])
         colors = intensity = normals = None
@@ -649,7 +645,7 @@ def _stitch_sites(stitch, scan: Scan, sites, patches) -> Stitched:
         edge = loop_edge_length(rim_scan)
         try:
             inner, tri = fair_loop(scan.points, site.fair_faces, site.rim, edge=edge,
-                                   laplace_beltrami=getattr(site, "fair_laplace_beltrami", False))
+                                   laplace_beltrami=site.fair_laplace_beltrami)
         except (ValueError, RuntimeError) as err:
             return f"3D fairing failed ({err})"
         why = _clashes(tree, original, scan.points, inner, tri, site, edge)

@@ -179,6 +179,13 @@ class HeightField:
     def shape(self) -> tuple[int, int]:
         return tuple(self.height.shape)
 
+    def points_xy(self, points) -> np.ndarray:
+        """``points`` (N, 3) in the frame's local xy, (N, 2): the projection's kept ``local_xy`` when it is of as
+        many points (the same numbers), else the frame changed here."""
+        if self.local_xy is not None and len(self.local_xy) == len(points):
+            return self.local_xy
+        return self.frame.to_local(points)[:, :2]
+
     @property
     def known(self) -> np.ndarray:
         """(ny, nx) bool, cells holding at least one point (or, for a mesh, reached by its faces)."""

@@ -239,8 +239,7 @@ class Detect(Stage):
         h = field.cell_size
         local_xy = None
         if field.covered is None:  # the projection's local coordinates when it kept them (the same values)
-            local_xy = field.local_xy if field.local_xy is not None and len(field.local_xy) == scan.n_points \
-                else field.frame.to_local(scan.points)[:, :2]
+            local_xy = field.points_xy(scan.points)
         gaps = self["gaps"]
         if gaps == "auto" and local_xy is not None:
             # chance gaps of a cell or more are rare on grid-like sampling, and the cell rule keeps each hole's

@@ -48,7 +48,7 @@ from .biharmonic import FillBiharmonic
 from .contract import FillStage, _reason, method_params
 
 __all__ = ["FillAuto", "CANDIDATES", "BlendSurface", "pseudo_hole", "cross_validation_problems", "score",
-           "held_out_error"]
+           "held_out_error", "usable_problem", "band_width"]
 
 _EIGHT = np.ones((3, 3), dtype=bool)
 
@@ -305,6 +305,20 @@ def cross_validation_problems(scan, field, hole, *, folds=2):
     return _problems(scan, field, hole, folds)
 
 
+def usable_problem(problem) -> bool:
+    """Whether fill.auto can score a problem (an entry of :func:`cross_validation_problems`): it holds out a point
+    and leaves its pseudo-hole at least 3 ring points."""
+    ph, idx = problem[0], problem[1]
+    return bool(len(idx)) and len(ph.ring_indices) >= 3
+
+
+def band_width(radius) -> int:
+    """The band problem's width (cells, or rings of a mesh's vertices) for a hole of equivalent ``radius`` in the
+    same units: a quarter of it, 1 to 6 (its inner part lies as far from the remaining ring as a large hole's
+    interior does)."""
+    return int(np.clip(round(0.25 * radius), 1, 6))
+
+
 def score(errors, problems):
     """A candidate's score: the weighted geometric mean of its ``errors`` (one per problem, None where not run) over
     the ``problems``, the band weighing ``BAND_WEIGHT`` x the copies; inf if it failed on one."""
@@ -323,9 +337,7 @@ def held_out_error(field, idx, residuals):
 def _band(scan, field, hole, rw):
     from scipy.spatial import cKDTree
 
-    # band width: a quarter of the hole's equivalent radius (1 to 6 cells): the held-out band's inner part lies as
-    # far from the remaining ring as a large hole's interior does
-    b = int(np.clip(round(0.25 * np.sqrt(hole.cells / np.pi)), 1, 6))
+    b = band_width(np.sqrt(hole.cells / np.pi))
     rows, cols = hole.window
     ny, nx = field.shape
     grown = ndimage.binary_dilation(np.pad(hole.mask, b + 1), structure=_EIGHT, iterations=b + 1)
@@ -469,7 +481,7 @@ class FillAuto(FillStage):
         n = len(problems)
         errors = {key: [None] * n for key in stages}
         resid = {key: [None] * n for key in stages}  # per problem: residuals per held-out cell
-        usable = [j for j, (ph, idx, _, _) in enumerate(problems) if len(idx) and len(ph.ring_indices) >= 3]
+        usable = [j for j, p in enumerate(problems) if usable_problem(p)]
         usable.sort(key=lambda j: problems[j][0].cells)  # cheap fills first, and the first chances to stop
         held = {}
 
