@@ -7,7 +7,8 @@ Data flow (types in :mod:`stages.types`)::
          --export--> mesh, points, report, preview
 
 * :mod:`stages.types`, :mod:`stages.base`, :mod:`stages.validate` -- the data types, the stage contract (name, kind,
-  declared options) and the option checks, shared by all;
+  declared options) and the option checks, shared by all; :mod:`stages.blocks`, per-point passes a block at a
+  time on every core;
 * :mod:`stages.load` -- the ``load`` stage and scan I/O, one module per format family, atomic writes;
 * :mod:`stages.project` -- fit a frame, bin the scan into a height field;
 * :mod:`stages.detect` -- holes: empty regions inside the footprint that the local sampling does not explain;

@@ -8,6 +8,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from stages.blocks import for_blocks
+
 __all__ = ["Scan", "Frame", "HeightField", "Hole", "Patch", "PATCH_STATUSES"]
 
 
@@ -101,18 +103,23 @@ class Frame:
         """(K, 3) scan coordinates -> (K, 3) local coordinates."""
         p = np.asarray(p, dtype=np.float64)
         out = np.empty_like(p)
-        for s in range(0, len(p), self._CHUNK):
-            np.einsum("ij,kj->ik", p[s:s + self._CHUNK] - self.origin, self.rotation, out=out[s:s + self._CHUNK])
+
+        def block(s, e):
+            np.einsum("ij,kj->ik", p[s:e] - self.origin, self.rotation, out=out[s:e])
+
+        for_blocks(len(p), self._CHUNK, block)
         return out
 
     def to_scan(self, q):
         """(K, 3) local coordinates -> (K, 3) scan coordinates."""
         q = np.asarray(q, dtype=np.float64)
         out = np.empty_like(q)
-        for s in range(0, len(q), self._CHUNK):
-            block = out[s:s + self._CHUNK]
-            np.einsum("ij,jk->ik", q[s:s + self._CHUNK], self.rotation, out=block)
-            block += self.origin
+
+        def block(s, e):
+            np.einsum("ij,jk->ik", q[s:e], self.rotation, out=out[s:e])
+            out[s:e] += self.origin
+
+        for_blocks(len(q), self._CHUNK, block)
         return out
 
     @property

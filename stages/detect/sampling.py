@@ -103,11 +103,14 @@ Measured false-hole rates, areas and timings: ``benchmarks/bench_detect.py`` -> 
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
+
+from stages.blocks import for_blocks
 
 __all__ = ["raster_lattice", "SamplingHoles", "detect_sampling_holes", "grid_like"]
 
@@ -517,8 +520,8 @@ def _statistical(xy, box, *, cell, false_rate, min_spacings, tile_points, max_ce
     ncx = int(ext[0] / c0) + 1
     ncy = int(ext[1] / c0) + 1
     cid = np.empty(n, dtype=np.int32 if ncx * ncy < 2 ** 31 else np.int64)
-    for s in range(0, n, _CHUNK):  # in chunks of points: the temporaries stay small
-        e = min(s + _CHUNK, n)
+
+    def coarse_block(s, e):  # blocks of points (small temporaries), on threads
         t = y[s:e] - lo[1]
         t *= 1.0 / c0
         cy = t.astype(cid.dtype)
@@ -529,14 +532,15 @@ def _statistical(xy, box, *, cell, false_rate, min_spacings, tile_points, max_ce
         cx = t.astype(cid.dtype)
         np.minimum(cx, ncx - 1, out=cx)
         np.add(cy, cx, out=cid[s:e])
-    del t, cx, cy
+
+    for_blocks(n, _CHUNK, coarse_block)
     ccount = np.bincount(cid, minlength=ncx * ncy)
     cc_occ = ccount[ccount > 0].astype(np.float64)
     rho_med = _weighted_quantile(cc_occ, cc_occ, 0.5) / c0 ** 2
     rho_hi = _weighted_quantile(cc_occ, cc_occ, 0.9) / c0 ** 2
     # nearest-neighbour statistics in a few windows of coarse cells: median spacing, regularity, anisotropy
     med_nn, nn_cv, aniso, direction = _nn_stats(xy, cid, ncx, ncy)
-    del cid
+    cid = None  # (its memory back; the block function above refers to it)
     regular = nn_cv < _REGULAR_CV
     # regular sampling whose neighbour offsets are anisotropic (scanlines) takes a coarser cell; grid-like sampling
     # (and scanlines whose windows all fall where swaths overlap and look isotropic) keeps the finer one
@@ -603,10 +607,10 @@ def _distance_field(xy, origin, c, ny, nx, ts, nsx):
     # the occupancy with the ring pass's margin of _RING empty cells around it (its shifted views need them)
     W = nx + 2 * _RING
     ptype = np.int64 if (ny + 2 * _RING) * W >= 2 ** 31 else np.int32
-    occp = np.zeros((ny + 2 * _RING) * W, dtype=bool)
+    occ_flat = np.zeros((ny + 2 * _RING) * W, dtype=bool)
     psub = np.empty(n_pts, dtype=np.int32)
-    for s in range(0, n_pts, _CHUNK):  # in chunks of points: the temporaries stay small
-        e = min(s + _CHUNK, n_pts)
+
+    def grid_block(s, e):  # blocks of points on threads: each writes its own rows, and True to the occupancy
         fxy[s:e, 0] = np.subtract(xy[s:e, 0], origin[0])
         fxy[s:e, 1] = np.subtract(xy[s:e, 1], origin[1])
         fxy[s:e] *= inv
@@ -615,13 +619,15 @@ def _distance_field(xy, origin, c, ny, nx, ts, nsx):
         fp = (iy + _RING).astype(ptype, copy=False) * ptype(W)
         fp += ix
         fp += _RING
-        occp[fp] = True
+        occ_flat[fp] = True
         ix //= ts
         iy //= ts
         iy *= nsx
         np.add(iy, ix, out=psub[s:e])
-    del fp, ix, iy
-    occp = occp.reshape(ny + 2 * _RING, W)
+
+    for_blocks(n_pts, _CHUNK, grid_block)
+    occp = occ_flat.reshape(ny + 2 * _RING, W)
+    occ_flat = None  # (the block function above refers to it)
     near = _nearest_codes(occp[_RING:ny + _RING, _RING:nx + _RING], occp)  # scipy's feature transform, cheaply
     del occp
     # one point per occupied cell (the last one written): its coordinates on the grid where the grid has at most
@@ -630,11 +636,23 @@ def _distance_field(xy, origin, c, ny, nx, ts, nsx):
     itype = np.int64 if n >= 2 ** 31 else np.int32
     by_index = n > 2 * n_pts
     src = np.zeros(n, dtype=np.int64 if n_pts >= 2 ** 31 else np.int32) if by_index else np.empty(n, np.uint64)
-    for s in range(0, n_pts, _CHUNK):  # in chunks of points, in order (the last point of a cell is kept)
+
+    def flat_cells(s):
         e = min(s + _CHUNK, n_pts)
         flat = fxy[s:e, 1].astype(np.int32).astype(itype, copy=False) * itype(nx)
         flat += fxy[s:e, 0].astype(np.int32)
-        src[flat] = np.arange(s, e, dtype=src.dtype) if by_index else pxy[s:e]
+        return flat
+
+    # in chunks of points, in order (the last point of a cell is kept); the next chunk's cells are computed on a
+    # second thread while this chunk is written
+    with ThreadPoolExecutor(1) as pool:
+        nxt = pool.submit(flat_cells, 0)
+        for s in range(0, n_pts, _CHUNK):
+            e = min(s + _CHUNK, n_pts)
+            flat = nxt.result()
+            if e < n_pts:
+                nxt = pool.submit(flat_cells, e)
+            src[flat] = np.arange(s, e, dtype=src.dtype) if by_index else pxy[s:e]
     del flat
     if not by_index:
         del fxy, pxy
@@ -652,8 +670,9 @@ def _distance_field(xy, origin, c, ny, nx, ts, nsx):
     rows = max(_RING, (1 << 17) // nx)
     buf = [np.empty(rows * nx, dtype=np.float32) for _ in range(2)]
     pending = None
-    for r0 in range(0, ny, rows):  # a loop over ~N_cells / 128k blocks, each vectorised
-        r1 = min(r0 + rows, ny)
+
+    def distance_rows(r0, r1):  # a block of rows, vectorised
+        nonlocal pending
         s, e = r0 * nx, r1 * nx
         if compact:
             fl = np.arange(s, e, dtype=np.int64)
@@ -676,6 +695,12 @@ def _distance_field(xy, origin, c, ny, nx, ts, nsx):
             if pending is not None:
                 D[pending[0]:pending[1]] = pending[2]
             pending = (s, e, out)
+
+    if in_place:  # each block overwrites the indices of the one before it: in order
+        for r0 in range(0, ny, rows):
+            distance_rows(r0, min(r0 + rows, ny))
+    else:  # each block writes its own rows of D: on threads
+        for_blocks(ny, rows, distance_rows)
     if pending is not None:
         D[pending[0]:pending[1]] = pending[2]
     return D.reshape(ny, nx), psub
@@ -1114,6 +1139,18 @@ def _sub_tile_pass(D, ts, level, above, T, tc):
     return nd, sd, np.concatenate(rows), np.concatenate(cols)
 
 
+def _points_where(mask, psub):
+    """Indices (ascending) of the points whose sub-tile is set in ``mask`` (bool, one per sub-tile; ``psub``
+    the points' sub-tiles), a block of points a thread."""
+    parts = [None] * -(-len(psub) // _CHUNK)
+
+    def block(s, e):
+        parts[s // _CHUNK] = np.flatnonzero(mask[psub[s:e]]) + s
+
+    for_blocks(len(psub), _CHUNK, block)
+    return np.concatenate(parts) if parts else np.zeros(0, dtype=np.intp)
+
+
 def _exact_tail(ctx, g_eff, valid, cap):
     """Exact normalised sizes of the largest gaps in a sample of ~``_TAIL_POINTS`` points (``_TAIL_BLOCKS``
     square blocks of valid tiles around random valid tiles; all valid tiles in a smaller cloud).
@@ -1181,7 +1218,7 @@ def _exact_tail(ctx, g_eff, valid, cap):
     ts = tc // _SUB
     reach = int(np.ceil((float(D[rr, cc].max()) + 2.0) / ts))
     flag = ndimage.binary_dilation(_blocks(pick, _SUB), structure=_EIGHT, iterations=reach)
-    pts = (xy[np.flatnonzero(flag.ravel()[psub])] - origin) / c
+    pts = (xy[_points_where(flag.ravel(), psub)] - origin) / c
     off = np.array([(0, 0), (-1, 0), (1, 0), (0, -1), (0, 1)])
     qx = (cc[:, None] + off[None, :, 1] + 0.5).ravel()
     qy = (rr[:, None] + off[None, :, 0] + 0.5).ravel()
@@ -1266,10 +1303,12 @@ def _calibrate_area(ctx, r_o, inner, mean_t, s_tile):
     for dy in (-1, 0, 1):
         for dx in (-1, 0, 1):
             blk[(ti_c + dy) * ntx + tj_c + dx] = np.arange(len(chosen))
-    pb = _blocks(blk.reshape(nty, ntx), _SUB).ravel()[psub]
-    sel = np.flatnonzero(pb >= 0)
-    sel = sel[np.argsort(pb[sel], kind="stable")]
-    starts = np.searchsorted(pb[sel], np.arange(len(chosen) + 1))
+    blk_sub = _blocks(blk.reshape(nty, ntx), _SUB).ravel()
+    sel = _points_where(blk_sub >= 0, psub)
+    pb = blk_sub[psub[sel]]
+    order = np.argsort(pb, kind="stable")
+    sel = sel[order]
+    starts = np.searchsorted(pb[order], np.arange(len(chosen) + 1))
     found = []
     for k, (ti, tj) in enumerate(chosen):  # one synthetic hole per chosen tile (at most _CAL_TILES)
         pts = xy[sel[starts[k]:starts[k + 1]]]
@@ -1406,7 +1445,7 @@ def _exact_cores(rows, cols, D, T, xy, psub, origin, c, tc, ntx, nty):
     flag = np.zeros((nty * _SUB, ntx * _SUB), dtype=bool)
     flag[ar // ts, ac // ts] = True
     flag = ndimage.binary_dilation(flag, structure=_EIGHT, iterations=reach)
-    sel = np.flatnonzero(flag.ravel()[psub])
+    sel = _points_where(flag.ravel(), psub)
     if len(sel) == 0:
         return rows[~amb], cols[~amb]
     pts = (xy[sel] - origin) / c
@@ -1494,14 +1533,18 @@ def grid_like(xy, *, boxes=6) -> bool:
     row_flag[chosen // ncx] = True
     flag = np.zeros(ncx * ncy, dtype=bool)
     flag[chosen] = True
-    near, cell = [], []
-    for s in range(0, len(xy), _CHUNK):  # in chunks of points: small temporaries, gathers within the chunk
-        row = index(xy[s:s + _CHUNK, 1], lo[1], ncy)
+    nblocks = -(-len(xy) // _CHUNK)
+    near, cell = [None] * nblocks, [None] * nblocks
+
+    def box_points(s, e):  # blocks of points: small temporaries, gathers within the block; on threads
+        row = index(xy[s:e, 1], lo[1], ncy)
         cand = np.flatnonzero(row_flag[row])
         cc = row[cand] * ncx + index(xy[cand + s, 0], lo[0], ncx)
         keep = flag[cc]
-        near.append(cand[keep] + s)
-        cell.append(cc[keep])
+        near[s // _CHUNK] = cand[keep] + s
+        cell[s // _CHUNK] = cc[keep]
+
+    for_blocks(len(xy), _CHUNK, box_points)
     near, cell = np.concatenate(near), np.concatenate(cell)
     order = np.argsort(cell, kind="stable")
     near, cell = near[order], cell[order]

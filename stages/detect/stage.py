@@ -110,6 +110,9 @@ def _detected_ids(field: HeightField, det):
     iy = np.floor((field.grid_origin[1] + (np.arange(ny) + 0.5) * h - det.grid_origin[1]) / det.cell).astype(np.int64)
     okx = (jx >= 0) & (jx < det.shape[1])
     oky = (iy >= 0) & (iy < det.shape[0])
+    # only the rows and columns that hold a hole: few holes gather a few cells, not the whole grid
+    okx[okx] = det.labels.any(axis=0)[jx[okx]]
+    oky[oky] = det.labels.any(axis=1)[iy[oky]]
     ids = np.zeros((ny, nx), dtype=np.int32)
     ids[np.ix_(oky, okx)] = det.labels[np.ix_(iy[oky], jx[okx])]
     ids[field.known] = 0

@@ -6,6 +6,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from stages.base import Option, Stage
+from stages.blocks import for_blocks
 from stages.types import Frame, HeightField, Scan
 from stages.validate import auto_or, choice, number, vector3
 
@@ -203,18 +204,23 @@ def median_spacing(xy, *, windows=16, per_window=4000, seed=0):
 
     chosen = np.unique(cell_of(probe[rng.integers(0, len(probe), size=windows)]))
     block = (chosen[:, None] + (np.array([-1, 0, 1])[:, None] * ncx + np.array([-1, 0, 1])).ravel()).ravel()
-    cells = np.empty(n, dtype=np.int64)
-    for s in range(0, n, 1 << 20):
-        cells[s:s + (1 << 20)] = cell_of(xy[s:s + (1 << 20)])
     ncells = ncx * (int((hi[1] - lo[1]) / side) + 3)
-    np.clip(cells, 0, ncells - 1, out=cells)  # points beyond the probe's box join the edge cells
     flag = np.zeros(ncells, dtype=np.int8)
     flag[block[(block >= 0) & (block < ncells)]] = 1
     flag[chosen] = 2
-    tag = flag[cells]
-    near = tag > 0
-    pts = xy[near]
-    is_query = tag[near] == 2
+    nblocks = -(-n // (1 << 20))
+    pts, is_query = [None] * nblocks, [None] * nblocks
+
+    def window_points(s, e):  # the points in the windows' blocks, a block of points a thread
+        cells = cell_of(xy[s:e])
+        np.clip(cells, 0, ncells - 1, out=cells)  # points beyond the probe's box join the edge cells
+        tag = flag[cells]
+        near = tag > 0
+        pts[s >> 20] = xy[s:e][near]
+        is_query[s >> 20] = tag[near] == 2
+
+    for_blocks(n, 1 << 20, window_points)
+    pts, is_query = np.concatenate(pts), np.concatenate(is_query)
     return _windows_nn_median(pts, is_query, lo, inv, ncx, ncells // ncx, 3.0 * side / np.sqrt(per_window))
 
 
@@ -350,21 +356,26 @@ def bin_heights(local, *, cell_size, aggregate="mean", grid_origin=None):
     if grid_origin is None:
         # one empty cell of margin all round: the outside is then connected around the scan
         grid_origin = np.array([np.floor(x0 / h) * h - h, np.floor(y0 / h) * h - h])
-    # in place: one temporary per axis
-    t = x - grid_origin[0]
-    t /= h
-    ix = t.astype(np.int64)
-    np.subtract(y, grid_origin[1], out=t)
-    t /= h
-    iy = t.astype(np.int64)
-    del t
-    nx, ny = int(ix.max()) + 2, int(iy.max()) + 2
+    # a cell index is monotone in its coordinate (rounded subtraction and division are): the largest comes from
+    # the largest coordinate, and the grid's size is known before the one pass over the points
+    nx = int((x.max() - grid_origin[0]) / h) + 2
+    ny = int((y.max() - grid_origin[1]) / h) + 2
     if nx * ny > 400_000_000:
         raise ValueError(f"grid of {ny} x {nx} cells is too large; raise cell_size (now {h:g})")
-    point_cell = iy
-    point_cell *= nx
-    point_cell += ix
-    del ix, iy
+    point_cell = np.empty(len(local), dtype=np.int64)
+
+    def cells_of_block(s, e):
+        t = x[s:e] - grid_origin[0]
+        t /= h
+        ix = t.astype(np.int64)
+        np.subtract(y[s:e], grid_origin[1], out=t)
+        t /= h
+        pc = point_cell[s:e]
+        np.copyto(pc, t, casting="unsafe")  # truncation, as astype
+        pc *= nx
+        pc += ix
+
+    for_blocks(len(local), 1 << 20, cells_of_block)
     size = nx * ny
     count = np.bincount(point_cell, minlength=size)
     known = count > 0

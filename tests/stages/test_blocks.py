@@ -1,0 +1,49 @@
+"""stages.blocks: block-wise passes on threads give what a serial loop gives."""
+
+import numpy as np
+import pytest
+
+from stages.blocks import for_blocks
+from stages.types import Frame
+
+
+def test_every_row_once_in_its_block():
+    n, block = 10_003, 1000
+    hits = np.zeros(n, dtype=np.int64)
+    spans = []
+
+    def fn(s, e):
+        hits[s:e] += 1
+        spans.append((s, e))
+
+    for_blocks(n, block, fn, threads=2)
+    assert (hits == 1).all()
+    assert sorted(spans) == [(s, min(s + block, n)) for s in range(0, n, block)]
+
+
+def test_threaded_rotation_is_the_serial_one_to_the_bit():
+    rng = np.random.default_rng(3)
+    p = rng.normal(size=(5 * Frame._CHUNK + 17, 3)) * 1e3 + 4e6  # georeferenced offsets
+    rot = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    rot[2] *= np.sign(np.linalg.det(rot))
+    frame = Frame(rotation=rot, origin=p[0])
+    serial = np.concatenate([np.einsum("ij,kj->ik", p[s:s + Frame._CHUNK] - frame.origin, frame.rotation)
+                             for s in range(0, len(p), Frame._CHUNK)])
+    assert np.array_equal(frame.to_local(p), serial)
+    assert np.array_equal(frame.to_scan(serial), np.concatenate(
+        [np.einsum("ij,jk->ik", serial[s:s + Frame._CHUNK], frame.rotation) + frame.origin
+         for s in range(0, len(p), Frame._CHUNK)]))
+
+
+def test_error_in_a_block_reaches_the_caller():
+    def fn(s, e):
+        if s == 3000:
+            raise RuntimeError("block 3000 failed")
+
+    with pytest.raises(RuntimeError, match="block 3000 failed"):
+        for_blocks(10_000, 1000, fn, threads=2)
+
+
+def test_invalid_block():
+    with pytest.raises(ValueError, match=r"^for_blocks: block must be > 0, got 0$"):
+        for_blocks(10, 0, lambda s, e: None)
