@@ -10,7 +10,9 @@ from __future__ import annotations
 import os
 from concurrent.futures import ThreadPoolExecutor
 
-__all__ = ["for_blocks", "cores"]
+import numpy as np
+
+__all__ = ["for_blocks", "cores", "column_bounds"]
 
 _MIN_BLOCKS = 4  # fewer blocks than this: serial (a pool's start-up is not worth it)
 
@@ -57,3 +59,27 @@ def for_blocks(n, block, fn, *, threads=None):
     with ThreadPoolExecutor(nthreads) as pool:
         # list(): re-raise the first error of any block here
         list(pool.map(lambda s: fn(s, min(s + block, n)), starts))
+
+
+def column_bounds(a, *, block=1 << 20):
+    """Per-column minimum and maximum of ``a`` (N, K), N >= 1, a block of rows a thread (column by column: a
+    reduction over axis 0 of a narrow array is several times slower than over one of its columns). NaN anywhere in
+    a column makes both of its bounds NaN, as ``min`` and ``max`` do.
+
+    Returns
+    -------
+    lo, hi : ndarray, shape (K,)
+    """
+    n, k = a.shape
+    starts = range(0, n, block)
+    lo = np.empty((len(starts), k), dtype=a.dtype)
+    hi = np.empty((len(starts), k), dtype=a.dtype)
+
+    def bounds(s, e):
+        for j in range(k):
+            col = a[s:e, j]
+            lo[s // block, j] = col.min()
+            hi[s // block, j] = col.max()
+
+    for_blocks(n, block, bounds)
+    return lo.min(axis=0), hi.max(axis=0)

@@ -110,7 +110,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from stages.blocks import for_blocks
+from stages.blocks import column_bounds, for_blocks
 
 __all__ = ["raster_lattice", "SamplingHoles", "detect_sampling_holes", "grid_like"]
 
@@ -349,9 +349,7 @@ def _check(xy, *, cell, false_rate, min_spacings, tile_points):
     if not np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.complexfloating):
         raise ValueError(f"detect_sampling_holes: xy must be real numbers, got dtype {arr.dtype}")
     arr = np.asarray(arr, dtype=np.float64)
-    # per column: a reduction over axis 0 of an (N, 2) array is 8x slower than over a column
-    lo = np.array([arr[:, 0].min(), arr[:, 1].min()])
-    hi = np.array([arr[:, 0].max(), arr[:, 1].max()])
+    lo, hi = column_bounds(arr)
     if not (np.isfinite(lo).all() and np.isfinite(hi).all()):  # NaN propagates through min and max; so does inf
         bad = ~np.isfinite(arr)
         if bad.any():

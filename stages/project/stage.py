@@ -6,7 +6,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from stages.base import Option, Stage
-from stages.blocks import for_blocks
+from stages.blocks import column_bounds, for_blocks
 from stages.types import Frame, HeightField, Scan
 from stages.validate import auto_or, choice, number, vector3
 
@@ -352,14 +352,14 @@ def bin_heights(local, *, cell_size, aggregate="mean", grid_origin=None):
     """
     h = float(cell_size)
     x, y, z = local[:, 0], local[:, 1], local[:, 2]
-    x0, y0 = x.min(), y.min()
+    (x0, y0), (x_max, y_max) = column_bounds(local[:, :2])
     if grid_origin is None:
         # one empty cell of margin all round: the outside is then connected around the scan
         grid_origin = np.array([np.floor(x0 / h) * h - h, np.floor(y0 / h) * h - h])
     # a cell index is monotone in its coordinate (rounded subtraction and division are): the largest comes from
     # the largest coordinate, and the grid's size is known before the one pass over the points
-    nx = int((x.max() - grid_origin[0]) / h) + 2
-    ny = int((y.max() - grid_origin[1]) / h) + 2
+    nx = int((x_max - grid_origin[0]) / h) + 2
+    ny = int((y_max - grid_origin[1]) / h) + 2
     if nx * ny > 400_000_000:
         raise ValueError(f"grid of {ny} x {nx} cells is too large; raise cell_size (now {h:g})")
     point_cell = np.empty(len(local), dtype=np.int64)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from stages.blocks import for_blocks
+from stages.blocks import column_bounds, for_blocks
 from stages.types import Frame
 
 
@@ -47,3 +47,12 @@ def test_error_in_a_block_reaches_the_caller():
 def test_invalid_block():
     with pytest.raises(ValueError, match=r"^for_blocks: block must be > 0, got 0$"):
         for_blocks(10, 0, lambda s, e: None)
+
+
+def test_column_bounds_are_min_and_max():
+    a = np.random.default_rng(4).normal(size=(50_001, 3))
+    lo, hi = column_bounds(a, block=4096)
+    assert np.array_equal(lo, a.min(axis=0)) and np.array_equal(hi, a.max(axis=0))
+    a[40_000, 1] = np.nan
+    lo, hi = column_bounds(a, block=4096)
+    assert np.isnan(lo[1]) and np.isnan(hi[1]) and np.array_equal(lo[[0, 2]], a[:, [0, 2]].min(axis=0))
