@@ -56,7 +56,7 @@ import numpy as np
 from scipy import linalg, ndimage
 from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
-from scipy.spatial.distance import cdist, pdist
+from scipy.spatial.distance import cdist, pdist, squareform
 
 from stages.base import Option
 from stages.validate import auto_or, boolean, choice, integer, number
@@ -324,6 +324,11 @@ def krige(xy, z, at, variogram: Variogram, *, nugget=None, drift="linear", simul
     def cov(a, b):
         return variogram.covariance(cdist(a, b)) / sill
 
+    def cov_self(a):  # cov(a, a) from each pair once: pdist's distances are cdist's, the values the same
+        k = squareform(variogram.covariance(pdist(a)) / sill)
+        k[np.diag_indices(len(a))] = variogram.covariance(np.zeros(1))[0] / sill
+        return k
+
     def basis(p):
         u = (p - centre) / scale
         cols = [np.ones(len(p)), u[:, 0], u[:, 1], u[:, 0] ** 2, u[:, 0] * u[:, 1], u[:, 1] ** 2][:q]
@@ -332,7 +337,7 @@ def krige(xy, z, at, variogram: Variogram, *, nugget=None, drift="linear", simul
     noise = np.full(n, variogram.nugget) if nugget is None else np.asarray(nugget, dtype=float)
     if noise.shape != (n,) or np.any(noise < 0):
         raise ValueError(f"krige: nugget must be None or {n} values >= 0")
-    K = cov(xy, xy)
+    K = cov_self(xy)
     K[np.diag_indices(n)] += noise / sill + JITTER
     P = basis(xy)
     M = np.zeros((n + q, n + q))

@@ -50,13 +50,13 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage, sparse
 from scipy.sparse.csgraph import connected_components
-from scipy.sparse.linalg import spsolve
 
 from stages.base import Option
 from stages.validate import boolean, choice, integer, number
 
 from .biharmonic import GridSurface
 from .contract import FillStage
+from .spd import SPDSolver
 
 __all__ = ["FillPlateau", "plateau_fill", "robust_centre_heights", "noise_scale"]
 
@@ -208,12 +208,14 @@ def _tgv(values, unknown, labels, *, bending, edge, kink, iterations, active, si
     wts = base.copy()
     x = np.zeros(N)
     eye = sparse.identity(N, format="csc")
+    absA = abs(A)
+    solver = SPDSolver(pattern=absA.T @ absA + eye)  # every M's nonzeros: no cancellation among positive terms
     for it in range(int(iterations)):
         Aw = sparse.csr_matrix((A.data * wts[row_of], A.indices, A.indptr), shape=A.shape)
         M = (AT @ Aw).tocsc()
         # a tiny diagonal keeps the system regular (floating cells, a v on a single edge)
         M = M + eye * (1e-10 * (float(M.diagonal().mean()) or 1.0))
-        x_new = spsolve(M, AT @ (wts * b))
+        x_new = solver.solve(M, AT @ (wts * b))
         moved = float(np.max(np.abs(x_new[:m] - x[:m]), initial=0.0)) if it else np.inf
         x = x_new
         if moved < TOL * sig:

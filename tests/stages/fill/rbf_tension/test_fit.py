@@ -171,7 +171,10 @@ def test_raw_and_reduced_kernels_give_the_same_surface_at_tau_1(paper_data):
     raw = fit_rbf_tension(xy, z, H1, kernel="raw", **kw)
     red = fit_rbf_tension(xy, z, H1, kernel="reduced", **kw)
     scale = np.abs(f1(test)).max()
-    assert np.max(np.abs(raw(test) - red(test))) <= 1e-8 * scale
+    # the same minimiser: they differ by the raw system's rounding, at most its condition number (3e11) x eps
+    # relative (2.4e-8 measured on an AMD EPYC, under 1e-8 on the machine this test was first run on; a wrong
+    # reduction differs by 1e-2 or more)
+    assert np.max(np.abs(raw(test) - red(test))) <= raw.condition * np.finfo(float).eps * scale
     assert raw.hole_volume == pytest.approx(red.hole_volume, rel=1e-6)
     assert red.condition < raw.condition
 
