@@ -34,6 +34,6 @@ def test_public_kernel_paths():
 def test_flat_stage_modules_are_gone():
     # the shared rooms and the single-module stages; everything else is a package named for its stage type
     top = sorted(p.name for p in (REPO / "stages").iterdir() if p.suffix == ".py")
-    assert top == ["__init__.py", "base.py", "stitch.py", "types.py", "validate.py"]
+    assert top == ["__init__.py", "base.py", "blocks.py", "stitch.py", "types.py", "validate.py"]
     assert sorted(p.name for p in (REPO / "stages").iterdir() if p.is_dir() and p.name != "__pycache__") == \
         ["detect", "export", "fill", "load", "project"]
