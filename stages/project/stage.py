@@ -6,7 +6,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from stages.base import Option, Stage
-from stages.blocks import column_bounds, for_blocks
+from stages.blocks import column_bounds, cores, for_blocks
 from stages.types import Frame, HeightField, Scan
 from stages.validate import auto_or, choice, number, vector3
 
@@ -269,7 +269,8 @@ def _windows_nn_median(pts, is_query, lo, inv, ncx, ncy, margin):
         else:
             sub = is_query | (edge <= margin * inv * 1.01 + 1e-6)
         # an unbalanced tree builds twice as fast; its nearest distances are the same
-        d = cKDTree(pts[sub], balanced_tree=False, compact_nodes=False).query(query[todo], k=2)[0][:, 1]
+        tree = cKDTree(pts[sub], balanced_tree=False, compact_nodes=False)
+        d = tree.query(query[todo], k=2, workers=cores())[0][:, 1]  # each query alone: the same on threads
         if (d == 0).any():
             return _nn_median(pts, query)  # duplicates: merged over the whole block
         if d1 is None:
