@@ -11,7 +11,7 @@ from stages.types import Frame, HeightField, Scan
 from stages.validate import auto_or, choice, number, vector3
 
 __all__ = ["Project", "frame_from_normal", "fit_plane_frame", "axis_frame", "normal_frame", "median_spacing",
-           "bin_heights", "folded_fraction", "face_coverage"]
+           "bin_heights", "folded_fraction", "face_coverage", "footprint_alignment", "aligned_to_footprint"]
 
 _AGGREGATES = ("mean", "median", "min", "max")
 _SAMPLE = 200_000  # points used to fit the frame: a plane is well determined long before that
@@ -55,6 +55,60 @@ def axis_frame(points, axis):
 def normal_frame(points, normal):
     """Frame whose height is along an explicit normal (3,)."""
     return frame_from_normal(normal, np.median(_sample(points, _SAMPLE), axis=0))
+
+
+#: a fitted frame is turned in its plane when the footprint's tightest rectangle covers less than this share of its
+#: box along the frame's axes (a swath at 45 degrees: 0.5): the grid, and every pass over its cells, shrinks with it
+ALIGN_GAIN = 0.85
+
+
+def footprint_alignment(xy):
+    """The in-plane angle that turns 2-D points' tightest bounding rectangle to the axes.
+
+    The rectangle of least area around the points' convex hull has a side along one of the hull's edges (rotating
+    calipers): each edge direction is tried.
+
+    Parameters
+    ----------
+    xy : ndarray, shape (N, 2)
+
+    Returns
+    -------
+    angle : float
+        Radians in [0, pi/2): new coordinates ``(x cos a + y sin a, -x sin a + y cos a)`` put the rectangle's sides
+        along the axes.
+    ratio : float
+        The rectangle's area over the axis-aligned box's (1.0 when the points span no area).
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    xy = np.asarray(xy, dtype=np.float64)
+    box = float(np.prod(np.ptp(xy, axis=0))) if len(xy) else 0.0
+    if not box > 0:
+        return 0.0, 1.0
+    try:
+        hull = xy[ConvexHull(xy).vertices]
+    except QhullError:
+        return 0.0, 1.0
+    edge = np.roll(hull, -1, axis=0) - hull
+    angles = np.unique(np.mod(np.arctan2(edge[:, 1], edge[:, 0]), np.pi / 2))
+    c, s = np.cos(angles), np.sin(angles)
+    u = hull[:, 0, None] * c + hull[:, 1, None] * s  # (hull vertices, angles)
+    v = -hull[:, 0, None] * s + hull[:, 1, None] * c
+    area = np.ptp(u, axis=0) * np.ptp(v, axis=0)
+    best = int(np.argmin(area))
+    return float(angles[best]), float(area[best] / box)
+
+
+def aligned_to_footprint(frame, points):
+    """``frame`` turned in its plane so that the points' footprint's tightest rectangle lies along its axes, where
+    that shrinks the footprint's box below :data:`ALIGN_GAIN` of what it is; else ``frame`` itself."""
+    angle, ratio = footprint_alignment(frame.to_local(_sample(points, _SAMPLE))[:, :2])
+    if not ratio < ALIGN_GAIN:
+        return frame
+    c, s = np.cos(angle), np.sin(angle)
+    turn = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    return Frame(rotation=turn @ frame.rotation, origin=frame.origin)
 
 
 def _lmeds_plane(q, *, trials=300, seed=0):
@@ -470,7 +524,8 @@ class Project(Stage):
     )
 
     def global_frame(self, scan: Scan) -> Frame:
-        """The one frame of the whole scan: the option's axis or normal, else the robust best-fit plane."""
+        """The one frame of the whole scan: the option's axis or normal, else the robust best-fit plane, turned in
+        its plane to the footprint (:func:`aligned_to_footprint`)."""
         frame_opt = self["frame"]
         if isinstance(frame_opt, list):
             return normal_frame(scan.points, frame_opt)
@@ -481,9 +536,10 @@ class Project(Stage):
             # own grid: a fitted plane would tilt the grid, and the fill could no longer work on it
             return axis_frame(scan.points, "z")
         try:
-            return fit_plane_frame(scan.points)
+            frame = fit_plane_frame(scan.points)
         except ValueError as err:
             raise self.error(f"{scan.label}: {err}") from None
+        return aligned_to_footprint(frame, scan.points)
 
     def run(self, scan: Scan, frame: Frame | None = None) -> HeightField:
         """The scan's height field over the frame the options choose, or over ``frame`` (a hole's local frame)."""

@@ -114,3 +114,44 @@ def test_invalid_options():
         Project(frame="w")
     with pytest.raises(StageError, match=r"^project: option 'local_radius' must be >= 0.2, got 0.1$"):
         Project(local_radius=0.1)
+
+
+def test_footprint_alignment_of_a_turned_strip_and_a_disc():
+    from stages.project import footprint_alignment
+
+    rng = np.random.default_rng(8)
+    strip = rng.uniform([0, 0], [40, 4], (20_000, 2))
+    a = 0.6
+    turned = strip @ np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])  # the strip along 0.6 rad
+    angle, ratio = footprint_alignment(turned)
+    assert angle == pytest.approx(a, abs=2e-3)
+    c, s = np.cos(angle), np.sin(angle)
+    back = np.c_[turned @ [c, s], turned @ [-s, c]]  # its sides along the axes again
+    assert np.ptp(back, axis=0) == pytest.approx([40, 4], abs=0.05)
+    assert ratio == pytest.approx(40 * 4 / np.prod(np.ptp(turned, axis=0)), rel=0.01)
+    disc = rng.normal(size=(20_000, 2))
+    disc = disc[np.hypot(*disc.T) < 1.5]
+    assert footprint_alignment(disc)[1] > 0.95  # a round footprint: no rectangle much tighter than the box
+    assert footprint_alignment(np.zeros((5, 2))) == (0.0, 1.0)  # no area
+    assert footprint_alignment(np.c_[np.arange(5.0), np.arange(5.0)]) == (0.0, 1.0)  # on a line
+
+
+def test_a_swath_at_45_degrees_is_gridded_along_itself():
+    from tests.stages.detect import clouds as synth
+
+    shapes = [synth.Shape("disc", (150.0, 120.0), (10.0,)), synth.Shape("disc", (300.0, 150.0), (14.0,))]
+    xy, _ = synth.scanlines(shapes, seed=4, length=500.0, lines=40)
+    z = 0.01 * xy[:, 0]
+    straight = Project().run(Scan(points=np.c_[xy, z]))
+    a = np.pi / 4
+    turn = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    scan = Scan(points=np.c_[xy @ turn.T, z])
+    field = Project().run(scan)
+    # the grid follows the swath: about the cells of the unturned one, not twice them
+    assert field.height.size < 1.1 * straight.height.size
+    from stages.detect import Detect
+
+    holes = [h for h in Detect().run(scan, field) if h.skip_reason is None]
+    centres = field.frame.to_scan(np.c_[[h.centroid for h in holes], np.zeros(len(holes))])[:, :2] @ turn
+    assert len(holes) == 2
+    assert np.sort(np.round(centres[:, 0] / 50)).tolist() == [3.0, 6.0]  # at x = 150 and 300 along the swath
