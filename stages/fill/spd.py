@@ -37,8 +37,8 @@ def _cholmod():
             if fn is not None:
                 fn.argtypes = [ctypes.c_int]
                 fn(1)
-        cvxopt.cholmod.options["supernodal"] = 2  # supernodal always (the default chooses by a flop estimate)
-        cvxopt.cholmod.options["postorder"] = True
+        # supernodal (2), not simplicial (0): 15-20 against 54-66 ms on plateau's 8 561-unknown systems
+        cvxopt.cholmod.options["supernodal"] = 2
         _CHOLMOD = (cvxopt, cvxopt.cholmod)
     return _CHOLMOD
 
