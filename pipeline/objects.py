@@ -17,7 +17,7 @@ from scipy.spatial import cKDTree
 
 from stages.fill.fair import faces_near
 from stages.project.local_frames import (edge_graph, face_normals, local_frame, mesh_hole_loops, pca_normals,
-                                         sheet_graph, surface_neighbourhood, weld)
+                                         sheet_graph, surface_neighbourhood)
 from stages.project.stage import frame_from_normal
 from stages.types import HeightField, Hole, Scan
 
@@ -98,7 +98,7 @@ def wants_local_frames(project, scan: Scan, field: HeightField, folded_warn: flo
             else "")
     # a closed object thinner than a few cells folds no cell over one plane, yet is no height field: a mesh
     # whose boundary loops are all holes (none its open border) is a closed object
-    wf = weld(scan.points)[np.asarray(scan.faces, dtype=np.int64)]
+    wf = scan.welded[np.asarray(scan.faces, dtype=np.int64)]
     if not any(loop.border for loop in mesh_hole_loops(scan.points, wf, until_border=True)):
         return True, "a closed surface (no boundary loop is its open border)"
     return False, "2.5D over one plane"
@@ -135,7 +135,7 @@ def find_sites(scan: Scan, project, detect) -> tuple[list[Site], int]:
     judged the scan's open border (not holes). A hole that has a height field still goes to 3D fairing when it
     is steep in its frame (``project.max_rim_tilt``)."""
     points = scan.points
-    canon = weld(points)
+    canon = scan.welded
     faces = np.asarray(scan.faces, dtype=np.int64)
     wf = canon[faces]
     wf = wf[(wf[:, 0] != wf[:, 1]) & (wf[:, 1] != wf[:, 2]) & (wf[:, 2] != wf[:, 0])]

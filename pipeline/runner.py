@@ -281,9 +281,7 @@ def _repair_local(found, pipe, say, timings, t_all, outdir, stem) -> RepairResul
         from stages.fill.contract import one_blas_thread
 
         t = time.perf_counter()
-        from stages.project.local_frames import weld
-
-        welded = weld(scan.points)[np.asarray(scan.faces, dtype=np.int64)]
+        welded = scan.welded[np.asarray(scan.faces, dtype=np.int64)]
         with one_blas_thread():  # it re-runs fills: on one thread, as they ran
             found = replace(found, sites=[
                 choose_fairing_operator(s, scan.points, welded) if s.skip_reason is not None

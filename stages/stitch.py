@@ -631,11 +631,9 @@ def _stitch_sites(stitch, scan: Scan, sites, patches) -> Stitched:
             new_values.append(new_vals)
 
     if sites:
-        from .project.local_frames import weld
-
         tree = cKDTree(scan.points)
         # welded, so that the faces across a UV seam count as sharing the rim's vertices
-        original = _FaceIndex(scan.points, weld(scan.points)[faces[0]])
+        original = _FaceIndex(scan.points, scan.welded[faces[0]])
 
     def fair(site):
         """Close the site's loop by 3D fairing; None, or why it was not joined."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Callable
 
@@ -69,6 +70,14 @@ class Scan:
     @property
     def is_mesh(self) -> bool:
         return self.faces is not None and len(self.faces) > 0
+
+    @cached_property
+    def welded(self) -> np.ndarray:
+        """:func:`~stages.project.local_frames.weld` of the points, (N,) int64, computed once per scan (its
+        points cannot change): the object-scan path reads it four times a repair (0.4 s at 655 k vertices)."""
+        from stages.project.local_frames import weld
+
+        return _readonly(weld(self.points))
 
     @property
     def label(self) -> str:

@@ -26,6 +26,15 @@ def test_weld_gives_seam_duplicates_one_index():
         weld(v[:, :2])
 
 
+def test_a_scan_welds_once():
+    from stages.types import Scan
+
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 0, 0], [0, 0, 0.5]], dtype=float)
+    scan = Scan(points=v, faces=np.array([[0, 1, 2], [3, 2, 4]]))
+    assert scan.welded.tolist() == weld(v).tolist() and scan.welded is scan.welded
+    assert not scan.welded.flags.writeable
+
+
 def test_a_seamed_sphere_welds_to_a_closed_surface():
     s = objects.sphere(subdivisions=3)
     v, f = s.vertices, s.faces
