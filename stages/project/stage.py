@@ -8,7 +8,7 @@ from scipy.spatial import cKDTree
 from stages.base import Option, Stage
 from stages.blocks import column_bounds, cores, for_blocks
 from stages.types import Frame, HeightField, Scan
-from stages.validate import auto_or, choice, number, vector3
+from stages.validate import auto_or, boolean, choice, number, vector3
 
 __all__ = ["Project", "frame_from_normal", "fit_plane_frame", "axis_frame", "normal_frame", "median_spacing",
            "bin_heights", "folded_fraction", "face_coverage", "footprint_alignment", "aligned_to_footprint"]
@@ -505,6 +505,10 @@ class Project(Stage):
                "(a frame per hole always), x, y, z, or an explicit normal [nx, ny, nz]",
                lambda v, *, name: vector3(v, name=name) if isinstance(v, (list, tuple))
                else choice(v, ("auto", "plane", "local", "x", "y", "z"), name=name)),
+        Option("align", True, "with a fitted plane (frame auto or plane): turn the frame in its plane so that the "
+               "footprint's tightest rectangle lies along the grid's axes, where that shrinks the grid below "
+               f"{ALIGN_GAIN:g} of its cells (a swath at 45 degrees: half); false keeps the scan's x axis",
+               lambda v, *, name: boolean(v, name=name)),
         Option("local_radius", 1.0, "local frames: a hole's neighbourhood reaches this many hole diameters from its "
                "rim along the surface (at least 12 edge lengths)",
                lambda v, *, name: number(v, name=name, min=0.2, max=10)),
@@ -539,7 +543,7 @@ class Project(Stage):
             frame = fit_plane_frame(scan.points)
         except ValueError as err:
             raise self.error(f"{scan.label}: {err}") from None
-        return aligned_to_footprint(frame, scan.points)
+        return aligned_to_footprint(frame, scan.points) if self["align"] else frame
 
     def run(self, scan: Scan, frame: Frame | None = None) -> HeightField:
         """The scan's height field over the frame the options choose, or over ``frame`` (a hole's local frame)."""

@@ -114,6 +114,8 @@ def test_invalid_options():
         Project(frame="w")
     with pytest.raises(StageError, match=r"^project: option 'local_radius' must be >= 0.2, got 0.1$"):
         Project(local_radius=0.1)
+    with pytest.raises(StageError, match=r"^project: option 'align' must be true or false, got 'yes'$"):
+        Project(align="yes")
 
 
 def test_footprint_alignment_of_a_turned_strip_and_a_disc():
@@ -147,8 +149,9 @@ def test_a_swath_at_45_degrees_is_gridded_along_itself():
     turn = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
     scan = Scan(points=np.c_[xy @ turn.T, z])
     field = Project().run(scan)
-    # the grid follows the swath: about the cells of the unturned one, not twice them
+    # the grid follows the swath: about the cells of the unturned one, not twice them (as with align = false)
     assert field.height.size < 1.1 * straight.height.size
+    assert Project(align=False).run(scan).height.size > 1.8 * straight.height.size
     from stages.detect import Detect
 
     holes = [h for h in Detect().run(scan, field) if h.skip_reason is None]
