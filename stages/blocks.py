@@ -12,7 +12,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-__all__ = ["for_blocks", "cores", "column_bounds"]
+__all__ = ["for_blocks", "cores", "column_bounds", "openblas_libraries"]
 
 _MIN_BLOCKS = 4  # fewer blocks than this: serial (a pool's start-up is not worth it)
 
@@ -28,9 +28,9 @@ def cores():
 def for_blocks(n, block, fn, *, threads=None):
     """Call ``fn(start, stop)`` for the blocks ``[0, block), [block, 2 block), ...`` of ``range(n)``.
 
-    The calls may run on several threads at once, in any order: ``fn`` writes its block of preallocated outputs
-    and nothing else (its return value is dropped). A pool is made for the call and closed after it (a pool
-    kept across calls would hang in a forked child, where its threads do not exist).
+    The calls may run on several threads at once, in any order: ``fn`` writes its block of preallocated outputs,
+    or returns its block's result, and touches nothing else. A pool is made for the call and closed after it (a
+    pool kept across calls would hang in a forked child, where its threads do not exist).
 
     Parameters
     ----------
@@ -43,6 +43,11 @@ def for_blocks(n, block, fn, *, threads=None):
     threads : int, optional
         At most this many threads; default: :func:`cores`, at most 4.
 
+    Returns
+    -------
+    list
+        What ``fn`` returned for each block, in the blocks' order.
+
     Raises
     ------
     ValueError
@@ -53,12 +58,20 @@ def for_blocks(n, block, fn, *, threads=None):
     starts = range(0, n, block)
     nthreads = min(threads or min(cores(), 4), len(starts))
     if nthreads <= 1 or len(starts) < _MIN_BLOCKS:
-        for s in starts:
-            fn(s, min(s + block, n))
-        return
+        return [fn(s, min(s + block, n)) for s in starts]
     with ThreadPoolExecutor(nthreads) as pool:
-        # list(): re-raise the first error of any block here
-        list(pool.map(lambda s: fn(s, min(s + block, n)), starts))
+        # list(): in order, and the first error of any block re-raised here
+        return list(pool.map(lambda s: fn(s, min(s + block, n)), starts))
+
+
+def openblas_libraries(match=""):
+    """Paths of the OpenBLAS libraries this process has loaded (numpy, scipy and cvxopt each bring their own),
+    those whose path holds ``match``, from ``/proc/self/maps``; [] where that does not exist."""
+    try:
+        with open("/proc/self/maps") as fh:
+            return sorted({ln.split()[-1] for ln in fh if "openblas" in ln and ".so" in ln and match in ln})
+    except OSError:  # pragma: no cover - not on Linux
+        return []
 
 
 def column_bounds(a, *, block=1 << 20):
@@ -70,16 +83,9 @@ def column_bounds(a, *, block=1 << 20):
     -------
     lo, hi : ndarray, shape (K,)
     """
-    n, k = a.shape
-    starts = range(0, n, block)
-    lo = np.empty((len(starts), k), dtype=a.dtype)
-    hi = np.empty((len(starts), k), dtype=a.dtype)
-
     def bounds(s, e):
-        for j in range(k):
-            col = a[s:e, j]
-            lo[s // block, j] = col.min()
-            hi[s // block, j] = col.max()
+        cols = [a[s:e, j] for j in range(a.shape[1])]
+        return [c.min() for c in cols], [c.max() for c in cols]
 
-    for_blocks(n, block, bounds)
+    lo, hi = (np.array(parts, dtype=a.dtype) for parts in zip(*for_blocks(len(a), block, bounds)))
     return lo.min(axis=0), hi.max(axis=0)

@@ -1140,12 +1140,7 @@ def _sub_tile_pass(D, ts, level, above, T, tc):
 def _points_where(mask, psub):
     """Indices (ascending) of the points whose sub-tile is set in ``mask`` (bool, one per sub-tile; ``psub``
     the points' sub-tiles), a block of points a thread."""
-    parts = [None] * -(-len(psub) // _CHUNK)
-
-    def block(s, e):
-        parts[s // _CHUNK] = np.flatnonzero(mask[psub[s:e]]) + s
-
-    for_blocks(len(psub), _CHUNK, block)
+    parts = for_blocks(len(psub), _CHUNK, lambda s, e: np.flatnonzero(mask[psub[s:e]]) + s)
     return np.concatenate(parts) if parts else np.zeros(0, dtype=np.intp)
 
 
@@ -1531,19 +1526,15 @@ def grid_like(xy, *, boxes=6) -> bool:
     row_flag[chosen // ncx] = True
     flag = np.zeros(ncx * ncy, dtype=bool)
     flag[chosen] = True
-    nblocks = -(-len(xy) // _CHUNK)
-    near, cell = [None] * nblocks, [None] * nblocks
 
     def box_points(s, e):  # blocks of points: small temporaries, gathers within the block; on threads
         row = index(xy[s:e, 1], lo[1], ncy)
         cand = np.flatnonzero(row_flag[row])
         cc = row[cand] * ncx + index(xy[cand + s, 0], lo[0], ncx)
         keep = flag[cc]
-        near[s // _CHUNK] = cand[keep] + s
-        cell[s // _CHUNK] = cc[keep]
+        return cand[keep] + s, cc[keep]
 
-    for_blocks(len(xy), _CHUNK, box_points)
-    near, cell = np.concatenate(near), np.concatenate(cell)
+    near, cell = (np.concatenate(parts) for parts in zip(*for_blocks(len(xy), _CHUNK, box_points)))
     order = np.argsort(cell, kind="stable")
     near, cell = near[order], cell[order]
     starts = np.searchsorted(cell, chosen)

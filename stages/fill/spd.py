@@ -30,9 +30,9 @@ def _cholmod():
         import cvxopt
         import cvxopt.cholmod
 
-        with open("/proc/self/maps") as fh:
-            libs = {ln.split()[-1] for ln in fh if "cvxopt" in ln and "openblas" in ln and ".so" in ln}
-        for path in sorted(libs):
+        from stages.blocks import openblas_libraries
+
+        for path in openblas_libraries("cvxopt"):  # its 0.3.15 has no per-thread count: the library's own
             fn = getattr(ctypes.CDLL(path), "openblas_set_num_threads", None)
             if fn is not None:
                 fn.argtypes = [ctypes.c_int]
@@ -106,14 +106,9 @@ class SPDSolver:
             raise ValueError(f"SPDSolver.solve: M must be square and b of its size, got {M.shape} and {b.shape}")
         cvxopt, cholmod = _cholmod()
         keys, rows, cols, vals = _lower(M)
-        if self._keys is not None:
-            pos = np.searchsorted(self._keys, keys)
-            inside = bool(np.all(pos < len(self._keys))) and np.array_equal(self._keys[np.minimum(
-                pos, len(self._keys) - 1)], keys)
-        else:
-            inside = False
-        if inside:
-            values = np.zeros(len(self._keys))
+        pos = None if self._keys is None else np.searchsorted(self._keys, keys)
+        if pos is not None and np.all(pos < len(self._keys)) and np.array_equal(self._keys[pos], keys):
+            values = np.zeros(len(self._keys))  # M's entries in the analysed pattern, zeros where it has none
             values[pos] = vals
         else:
             self._analyse(keys, rows, cols)

@@ -262,19 +262,15 @@ def median_spacing(xy, *, windows=16, per_window=4000, seed=0):
     flag = np.zeros(ncells, dtype=np.int8)
     flag[block[(block >= 0) & (block < ncells)]] = 1
     flag[chosen] = 2
-    nblocks = -(-n // (1 << 20))
-    pts, is_query = [None] * nblocks, [None] * nblocks
 
     def window_points(s, e):  # the points in the windows' blocks, a block of points a thread
         cells = cell_of(xy[s:e])
         np.clip(cells, 0, ncells - 1, out=cells)  # points beyond the probe's box join the edge cells
         tag = flag[cells]
         near = tag > 0
-        pts[s >> 20] = xy[s:e][near]
-        is_query[s >> 20] = tag[near] == 2
+        return xy[s:e][near], tag[near] == 2
 
-    for_blocks(n, 1 << 20, window_points)
-    pts, is_query = np.concatenate(pts), np.concatenate(is_query)
+    pts, is_query = (np.concatenate(parts) for parts in zip(*for_blocks(n, 1 << 20, window_points)))
     return _windows_nn_median(pts, is_query, lo, inv, ncx, ncells // ncx, 3.0 * side / np.sqrt(per_window))
 
 

@@ -56,3 +56,8 @@ def test_column_bounds_are_min_and_max():
     a[40_000, 1] = np.nan
     lo, hi = column_bounds(a, block=4096)
     assert np.isnan(lo[1]) and np.isnan(hi[1]) and np.array_equal(lo[[0, 2]], a[:, [0, 2]].min(axis=0))
+
+
+def test_results_come_back_in_block_order():
+    assert for_blocks(10_000, 1000, lambda s, e: (s, e), threads=2) == [(s, s + 1000) for s in range(0, 10_000, 1000)]
+    assert for_blocks(10, 4, lambda s, e: e - s) == [4, 4, 2]  # serial: as few blocks

@@ -515,9 +515,9 @@ def _blas_set_local_threads(n):
 
             import scipy.linalg  # noqa: F401  (loads scipy's OpenBLAS)
 
-            with open("/proc/self/maps") as fh:
-                libs = {ln.split()[-1] for ln in fh if "openblas" in ln and ".so" in ln}
-            for path in sorted(libs):
+            from stages.blocks import openblas_libraries
+
+            for path in openblas_libraries():
                 fn = getattr(ctypes.CDLL(path), "openblas_set_num_threads_local", None)
                 if fn is not None:
                     fn.restype = ctypes.c_int
