@@ -195,7 +195,7 @@ def find_sites(scan: Scan, project, detect) -> tuple[list[Site], int]:
                           normals=None if scan.normals is None else scan.normals[idx],
                           intensity=None if scan.intensity is None else scan.intensity[idx],
                           source=scan.source, format=scan.format)
-        field = project.run(local_scan, frame=frame)
+        field = replace(project.run(local_scan, frame=frame), sheet=True)  # taken along the surface
         holes, _ = detect.detect(local_scan, field)
         hole = _hole_inside([h for h in holes if h.field is None], field, frame.to_local(rim_pts)[:, :2])
         rim_ids = rim_original(rim)
@@ -253,7 +253,7 @@ def find_cloud_sites(scan: Scan, project, detect) -> tuple[list[Site], int]:
                           normals=None if scan.normals is None else scan.normals[idx],
                           intensity=None if scan.intensity is None else scan.intensity[idx],
                           source=scan.source, format=scan.format)
-        field = project.run(local_scan, frame=frame)
+        field = replace(project.run(local_scan, frame=frame), sheet=True)  # taken along the surface
         found, _ = detect.detect(local_scan, field)
         # the hole whose centroid is nearest the rim's centre, within its radius (in the site's own grid)
         near = [(float(np.hypot(*h.centroid)), h) for h in found if h.field is None]

@@ -172,6 +172,10 @@ class HeightField:
     local_xy : ndarray, shape (N, 2), float64, or None
         The scan's points in the frame's local xy (``frame.to_local(points)[:, :2]``), kept by the projection
         that binned them so that detection does not change their frame again; None when not kept.
+    sheet : bool
+        The field is one sheet of surface: an object scan's neighbourhood of a hole, taken along the surface
+        (``pipeline/objects.py``) and a height field over its frame, so it has no depth edges (a step between
+        cells is the surface's own curvature, not an occlusion).
     """
 
     frame: Frame
@@ -186,6 +190,7 @@ class HeightField:
     covered: np.ndarray | None = None
     gridded: bool = False
     local_xy: np.ndarray | None = None
+    sheet: bool = False
 
     def __post_init__(self):
         for name in ("grid_origin", "height", "count", "point_cell", "covered", "local_xy"):

@@ -52,7 +52,7 @@ from scipy import ndimage, sparse
 from scipy.sparse.csgraph import connected_components
 
 from stages.base import Option
-from stages.validate import boolean, choice, integer, number
+from stages.validate import OptionError, choice, integer, number
 
 from .biharmonic import GridSurface
 from .contract import FillStage
@@ -73,6 +73,13 @@ CENTRE_ITERATIONS = 6
 # restarts from the own cell's median height (on the fidelity suite's disparity holes, at TOL 0.05: RMSE 0.0672 /
 # 0.160 / 0.0687 against 0.0698 / 0.193 / 0.078 without the restart and the cap on the scale)
 POOR_FIT = 3.0
+# a centre fit has no slope along a direction in which its weighted points spread less than FLAT_SPREAD cells
+# (standard deviation), or in which the centre lies more than FLAT_REACH of those deviations from their centroid:
+# there the plane's slope is set by the points' noise across a line and its value at the centre is an
+# extrapolation (three rim vertices of a torus's hole nearly on a line, 0.01 cells off it, put the centre 0.15
+# below them; the fill through that cell left the surface by 4e-2 of the diagonal). Every other fit is unchanged.
+FLAT_SPREAD = 0.1
+FLAT_REACH = 3.0
 # a piece of the ring takes part in splitting the hole when it has MIN_TOUCH cells next to the hole and MIN_PIECE
 # cells in all (smaller ones are cells a depth edge runs through: their heights are a mix of both sides)
 MIN_TOUCH = 2
@@ -588,6 +595,24 @@ def robust_centre_heights(points, cell, shape, *, origin, cell_size, cells):
         ok = s1 > 0
         coef = np.full((n, 3), np.nan)
         coef[ok] = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]
+        # the centred second moments: a direction the points barely span, or the centre lies far out along, has no
+        # slope (the plane's value at the centre is then the points' level, plus the slope along the other)
+        w1 = np.maximum(s1, 1e-300)
+        m = np.stack([sx, sy], -1) / w1[:, None]
+        C = np.stack([np.stack([sxx, sxy], -1), np.stack([sxy, syy], -1)], -2) / w1[:, None, None] \
+            - m[:, :, None] * m[:, None, :]
+        lam, vec = np.linalg.eigh(C)
+        lam = np.maximum(lam, 0.0)
+        along = np.abs(np.einsum("nij,ni->nj", vec, m))  # the centre's offset from the centroid along each direction
+        keep = (lam >= FLAT_SPREAD ** 2) & (along <= FLAT_REACH * np.sqrt(lam))
+        flat = ok & ~keep.all(axis=1)
+        if flat.any():
+            mz = b[flat, 0] / w1[flat]
+            cov = b[flat, 1:] / w1[flat, None] - m[flat] * mz[:, None]  # (cov(X, Z), cov(Y, Z))
+            V, L, K2 = vec[flat], lam[flat], keep[flat]
+            proj = np.einsum("nij,ni->nj", V, cov) / np.where(K2, L, 1.0)
+            g = np.einsum("nij,nj->ni", V, np.where(K2, proj, 0.0))
+            coef[flat] = np.c_[mz - np.sum(g * m[flat], axis=1), g]
         return coef
 
     sk = np.sort(K)
@@ -624,6 +649,12 @@ def robust_centre_heights(points, cell, shape, *, origin, cell_size, cells):
     return coef[:, 0], coef[:, 1:]
 
 
+def _segment(value, *, name):
+    if value == "auto" or isinstance(value, bool):
+        return value
+    raise OptionError(f"option '{name}' must be \"auto\", true or false, got {value!r}")
+
+
 class FillPlateau(FillStage):
     name = "fill.plateau"
     help = ("Edge-preserving fill for piecewise-flat data (disparity maps, range images): Huber-TGV inpainting, "
@@ -640,8 +671,9 @@ class FillPlateau(FillStage):
                lambda v, *, name: number(v, name=name, min=0, min_exclusive=True)),
         Option("iterations", 30, "most reweighting iterations per fill (each one sparse solve)",
                lambda v, *, name: integer(v, name=name, min=1, max=1000)),
-        Option("segment", True, "split the ring at depth edges and continue them across the hole (false: one "
-               "fill from every known cell)", boolean),
+        Option("segment", "auto", "split the ring at depth edges and continue them across the hole: true, false "
+               "(one fill from every known cell) or auto (true, but false on an object scan's neighbourhood of a "
+               "hole, one sheet of surface without depth edges)", _segment),
         Option("step", 8.0, "depth-edge threshold: a step between neighbouring cells that their slopes leave "
                "unexplained by more than this many robust standard deviations",
                lambda v, *, name: number(v, name=name, min=0, min_exclusive=True)),
@@ -652,6 +684,13 @@ class FillPlateau(FillStage):
                lambda v, *, name: choice(v, ("robust", "means"), name=name)),
     )
 
+    def _segments(self, field):
+        """Whether the fill splits the ring at depth edges: ``segment``, or with "auto" unless the field is one sheet
+        (an object's neighbourhood, :attr:`HeightField.sheet`), where the steps the split sees are the surface's
+        curvature: a hole on a torus's tube was cut into 4 pieces, 2.8e-3 of the diagonal in the hole against
+        1.45e-3 unsplit (``benchmarks/README.md``, "Object scans")."""
+        return (not field.sheet) if self["segment"] == "auto" else bool(self["segment"])
+
     def fill(self, scan, field, hole):
         rows, cols = hole.window
         window = np.array(field.height[rows, cols], dtype=float)
@@ -660,7 +699,7 @@ class FillPlateau(FillStage):
         if self["centre_heights"] == "robust" and not getattr(field, "gridded", False):
             window, slopes = self._robust_window(scan, field, hole, window, unknown)
         out, info = plateau_fill(window, unknown, slopes=slopes, bending=self["bending"], edge=self["edge"],
-                                 kink=self["kink"], iterations=self["iterations"], segment=self["segment"],
+                                 kink=self["kink"], iterations=self["iterations"], segment=self._segments(field),
                                  step=self["step"], softness=self["softness"])
         surface = GridSurface(hole.window_origin(field), field.cell_size, out)
         return self.make_patch(field, hole, surface, extra=info)

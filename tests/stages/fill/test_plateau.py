@@ -2,6 +2,8 @@
 edges across the hole) the fill keeps the edges where a smooth fill (fill.biharmonic) or a flat one (the ring's
 least-squares plane) blurs them; on a plane it is exact; it never overshoots the heights next to it."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -9,7 +11,7 @@ from pipeline.runner import inspect, resolve_pipeline
 from stages.base import StageError
 from stages.fill.biharmonic import FillBiharmonic
 from stages.fill.contract import rim_plane, ring_points
-from stages.fill.plateau import FillPlateau, plateau_fill
+from stages.fill.plateau import FillPlateau, plateau_fill, robust_centre_heights
 from stages.types import Scan
 from tests.conftest import dome, jittered_grid, make_scan
 
@@ -92,6 +94,45 @@ def test_a_block_corner_inside_the_hole():
     # (continued by moving least squares instead, the corner is cut: 0.182)
     assert patch.extra["pieces"] == 2
     assert err < 0.6 * bih and err < 0.45 * plane, (err, bih, plane)
+
+
+def test_one_sheet_is_not_split(terraced):
+    """An object's neighbourhood (``HeightField.sheet``) has no depth edges: with ``segment = "auto"`` (the default)
+    its ring is not split; ``true`` splits it still, and a 2.5D scan's field is split by default."""
+    (hole,) = terraced.holes
+    sheet = replace(terraced.field, sheet=True)
+    assert FillPlateau().fill(terraced.scan, sheet, hole).extra["pieces"] == 0
+    assert FillPlateau(segment=True).fill(terraced.scan, sheet, hole).extra["pieces"] == 3
+    assert FillPlateau().fill(terraced.scan, terraced.field, hole).extra["pieces"] == 3
+    with pytest.raises(StageError) as err:
+        FillPlateau(segment="yes")
+    assert str(err.value) == "fill.plateau: option 'segment' must be \"auto\", true or false, got 'yes'"
+
+
+def _centre(points, cy=1, cx=1):
+    """robust_centre_heights of cell (cy, cx) of a 3 x 3 grid of unit cells from points (K, 3) in its units."""
+    cell = np.floor(points[:, 1]).astype(int) * 3 + np.floor(points[:, 0]).astype(int)
+    z, g = robust_centre_heights(points, cell, (3, 3), origin=(0.0, 0.0), cell_size=1.0, cells=np.array([cy * 3 + cx]))
+    return float(z[0]), g[0]
+
+
+def test_centre_height_of_points_near_a_line_is_their_level():
+    # three rim vertices of a torus's hole (in cell units about the centre, heights in scan units): nearly on one
+    # line, 0.01 cells off it; the exact plane through them is 0.15 below them at the centre (it was the fill's
+    # value there: its surface left the tube by 4e-2 of the diagonal). Along the line the slope stays
+    pts = np.array([[-0.2868, -1.1395, 0.0289], [-0.5908, 0.6953, 0.0297], [-0.4473, -0.2240, 0.0323]])
+    z, g = _centre(pts + [1.5, 1.5, 0.0])
+    assert 0.0289 <= z <= 0.0323, z
+    assert abs(g[0]) < 1e-3  # no slope across the line
+    # points that span the cells keep the exact plane, slopes included
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(0.0, 3.0, (40, 2))
+    z, g = _centre(np.c_[xy, 0.2 + 0.3 * (xy[:, 0] - 1.5) - 0.1 * (xy[:, 1] - 1.5)])
+    assert z == pytest.approx(0.2, abs=1e-6) and g == pytest.approx([0.3, -0.1], abs=1e-5)  # (the slopes' ridge)
+    # and points on a line through the centre: the level and the slope along it
+    t = np.linspace(-1.4, 1.4, 9)
+    z, g = _centre(np.c_[1.5 + t, 1.5 + 0.5 * t, 0.4 + 0.2 * t])
+    assert z == pytest.approx(0.4, abs=1e-9) and g @ [1.0, 0.5] == pytest.approx(0.2, abs=1e-9)
 
 
 def test_no_overshoot_at_the_edges(terraced):
