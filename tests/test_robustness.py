@@ -284,7 +284,11 @@ def test_hole_over_90_percent_of_the_footprint():
 def test_one_cell_holes():
     scan = hard_scan("one_cell_holes")
     res = pipeline.repair(scan, settings={f"project.{k}": v for k, v in ONE_CELL_GRID.items()})
-    assert len(res.holes) >= 45 and {h.cells for h in res.holes} == {1}  # 48 of the 49 cut (grid follows the median)
+    # the grid follows the median: 48 of the 49 cut are one empty cell; the 49th, whose cell keeps a point, is the
+    # grid-like cloud's empty square of two pitches (the lattice rule), cut in finer cells
+    on_grid = [h for h in res.holes if h.field is None]
+    assert len(on_grid) == 48 and {h.cells for h in on_grid} == {1}
+    assert len(res.holes) == 49 and res.report["detection"]["below_cell_cut"] == 1
     assert set(statuses(res)) == {"filled"}
     # measured: biharmonic (tiny holes) 0.00032; ring quadric 0.00057, ring plane 0.0104, flat 0.0136
     assert truth_error(res) < 0.0005
@@ -310,7 +314,10 @@ def test_thousands_of_tiny_holes():
     t = time.perf_counter()
     found = inspect(big, resolve_pipeline(None))
     took = time.perf_counter() - t
-    assert len(found.holes) >= 0.99 * 5000 and max(h.cells for h in found.holes) <= 8  # a few jittered discs
+    # every one: 4 996 hold an empty cell (a few jittered discs each), the other 4 an empty square of two pitches (the
+    # lattice rule of grid-like clouds; before it, they were not found), cut in finer cells
+    assert len(found.holes) == 5000 and max(h.cells for h in found.holes if h.field is None) <= 8
+    assert found.detection["below_cell_cut"] == sum(h.field is not None for h in found.holes) == 4
     assert took < 20, took  # measured 2-4 s on the 2 shared cores
     scan = tiny_holes(200)
     res = pipeline.repair(scan)

@@ -112,7 +112,7 @@ from scipy.spatial import cKDTree
 
 from stages.blocks import column_bounds, for_blocks
 
-__all__ = ["raster_lattice", "SamplingHoles", "detect_sampling_holes", "grid_like"]
+__all__ = ["raster_lattice", "SamplingHoles", "detect_sampling_holes", "grid_like", "LatticeGaps", "lattice_gaps"]
 
 _EIGHT = np.ones((3, 3), dtype=bool)
 _L1, _L2 = 0.01, 0.001          # tail-fit levels: chance gaps per point above q1, q2
@@ -1486,6 +1486,104 @@ def _hole_table(labels, origin, c, D, g_tile, tc, windows=None):
         np.maximum.at(vmax, lab, d / g_tile[rr // tc, cc // tc])
     return {"n": nh, "cells": cells.astype(np.int64), "centroid": centroid, "bbox": bbox, "depth": depth[1:],
             "vmax": vmax[1:]}
+
+
+@dataclass(frozen=True)
+class LatticeGaps:
+    """Result of :func:`lattice_gaps`: the places of a grid-like sampling that hold an empty square of two pitches.
+
+    Grid: cell ``(i, j)`` covers ``x in [x0 + j*cell, x0 + (j+1)*cell)``, ``y in [y0 + i*cell, ...)`` with
+    ``(x0, y0) = grid_origin`` (the attributes :func:`stages.detect.stage._detected_ids` reads of a detection).
+
+    Attributes
+    ----------
+    cell : float
+        The grid's cell, the sampling's pitch, scan units.
+    grid_origin : ndarray, shape (2,)
+    shape : (int, int)
+    labels : ndarray of int32, shape (ny, nx)
+        0 where the points explain the gap, k >= 1 on the cells of gap k (the union of its empty squares).
+    n_holes : int
+    """
+
+    cell: float
+    grid_origin: np.ndarray
+    shape: tuple
+    labels: np.ndarray
+    n_holes: int
+
+
+#: the side of the empty squares :func:`lattice_gaps` looks for, in pitches (2 x 2 cells of one pitch). Measured on
+#: 1 M-point jittered lattices (uniform jitter of +-a pitches in each axis, turned 0, 0.3 rad and 45 degrees against
+#: the cells), 200 disc holes of 3 pitches across each: the holes found 130-200 of 131-200 (all at a <= 0.3), chance
+#: squares 0 per million points at a <= 0.3, up to 10 at a = 0.4 and 40 at a = 0.45 (45 degrees); with squares of
+#: 1.8 pitches every hole was found but up to 700 chance squares per million at a = 0.45
+LATTICE_SQUARE = 2.0
+
+
+def lattice_gaps(xy, *, pitch):
+    """Gaps of a grid-like sampling smaller than the cells of a coarser grid: the places where a square of
+    :data:`LATTICE_SQUARE` pitches, on a grid of one pitch, holds no point.
+
+    On a lattice jittered by up to 0.3 pitches, every square of two pitches holds a point (its four nodes' cells
+    cannot all empty); a hole 3 pitches across holds one. Squares connected through squares to those outside the
+    footprint (its border, a bay open to it) are outside, not gaps.
+
+    Parameters
+    ----------
+    xy : ndarray, shape (N, 2)
+        The points, in any frame.
+    pitch : float
+        The sampling's pitch (scan units), e.g. ``sqrt(footprint area / N)``.
+
+    Returns
+    -------
+    LatticeGaps
+    """
+    xy = np.asarray(xy, dtype=np.float64)
+    if xy.ndim != 2 or xy.shape[1] != 2 or len(xy) < 3:
+        raise ValueError(f"lattice_gaps: xy must have shape (N, 2) with N >= 3, got {xy.shape}")
+    if not (np.isfinite(pitch) and pitch > 0):
+        raise ValueError(f"lattice_gaps: pitch must be a positive finite number, got {pitch!r}")
+    c = float(pitch) * LATTICE_SQUARE / 2
+    lo, hi = column_bounds(xy)
+    lo = lo - 2 * c  # two empty columns and rows round the points: the squares outside the footprint ring it
+    nx = int((hi[0] - lo[0]) / c) + 3
+    ny = int((hi[1] - lo[1]) / c) + 3
+    if nx * ny > 400_000_000:
+        raise ValueError(f"lattice_gaps: grid of {ny} x {nx} cells is too large for pitch {pitch:g}")
+    occ = np.zeros(ny * nx, dtype=bool)
+
+    def mark(s, e):  # small blocks on threads (their temporaries, not the cloud's size); a cell marked twice is True
+        t = xy[s:e, 1] - lo[1]
+        t /= c
+        flat = t.astype(np.int64)
+        flat *= nx
+        np.subtract(xy[s:e, 0], lo[0], out=t)
+        t /= c
+        flat += t.astype(np.int64)
+        occ[flat] = True
+
+    for_blocks(len(xy), 1 << 16, mark)
+    occ = occ.reshape(ny, nx)
+    empty = ~occ
+    square = empty[:-1, :-1] & empty[1:, :-1] & empty[:-1, 1:] & empty[1:, 1:]
+    region = np.zeros_like(empty)
+    for dy in (0, 1):
+        for dx in (0, 1):
+            region[dy:ny - 1 + dy, dx:nx - 1 + dx] |= square
+    # the outside: the squares connected to the grid's border through squares (the footprint's border and its bays;
+    # through single empty cells the chance gaps of a jittered lattice would connect nearly everything)
+    del empty, square
+    labels, n = ndimage.label(region, structure=_EIGHT)
+    del region
+    outside = np.zeros(n + 1, dtype=bool)
+    outside[np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]])] = True
+    keep = np.flatnonzero(~outside[1:]) + 1  # 0: the cells no square covers
+    relabel = np.zeros(n + 1, dtype=np.int32)
+    relabel[keep] = np.arange(1, len(keep) + 1, dtype=np.int32)
+    np.take(relabel, labels, out=labels)  # in place: one grid of labels
+    return LatticeGaps(cell=c, grid_origin=lo, shape=(ny, nx), labels=labels, n_holes=int(len(keep)))
 
 
 def grid_like(xy, *, boxes=6) -> bool:

@@ -17,7 +17,7 @@ from stages.base import Option, Stage
 from stages.types import HeightField, Hole, Scan
 from stages.validate import choice, integer, none_or, number
 
-from .sampling import detect_sampling_holes, grid_like
+from .sampling import LATTICE_SQUARE, detect_sampling_holes, grid_like, lattice_gaps
 
 __all__ = ["Detect", "find_holes", "sampling_labels"]
 
@@ -155,6 +155,46 @@ def fine_field(scan: Scan, field: HeightField) -> HeightField:
                        spacing=field.spacing)
 
 
+#: the lattice rule of holes smaller than a cell holds where the points' density is even: the points of every
+#: 3 x 3 block of known cells within this factor of the median block (a density step would make the squares of the
+#: global pitch chance gaps of the sparser part)
+EVEN_DENSITY = 1.25
+
+
+def _lattice_gaps(field: HeightField, local_xy):
+    """:func:`lattice_gaps` of a grid-like cloud at its pitch (``sqrt(known area / points)``), or (None, why) where
+    its density is uneven."""
+    n = field.count
+    full = ndimage.binary_erosion(n > 0, structure=_EIGHT, border_value=0)
+    block = ndimage.uniform_filter(n.astype(np.float64), size=3, mode="constant")[full]
+    if len(block) < 9:
+        return None, "not applied: fewer than 9 blocks of known cells to judge the density by"
+    lo, mid, hi = np.percentile(block, [1, 50, 99])
+    if not (hi <= EVEN_DENSITY * mid and lo >= mid / EVEN_DENSITY):
+        return None, (f"not applied: the density is uneven (3 x 3 blocks of cells from {lo / mid:.2f} to "
+                      f"{hi / mid:.2f} x the median)")
+    points = len(local_xy) * _distinct_share(field, local_xy)
+    pitch = field.cell_size * np.sqrt(float((n > 0).sum()) / max(points, 1.0))
+    return lattice_gaps(local_xy, pitch=pitch), None
+
+
+def _distinct_share(field: HeightField, local_xy, *, window=40, least=5000):
+    """The share of the points at distinct places (a point given twice counts once: the pitch is the places'),
+    counted on the points of a window of ``window`` x ``window`` cells at the grid's centre (all points when it holds
+    fewer than ``least``, or the cloud is small)."""
+    pts = local_xy
+    if len(local_xy) > 50 * least:
+        ny, nx = field.shape
+        win = np.zeros(field.shape, dtype=bool)
+        r0, c0 = max(ny // 2 - window // 2, 0), max(nx // 2 - window // 2, 0)
+        win[r0:r0 + window, c0:c0 + window] = True
+        sel = win.ravel()[field.point_cell]
+        if sel.sum() >= least:
+            pts = local_xy[sel]
+    places = np.ascontiguousarray(pts, dtype=np.float64).view(np.complex128).ravel()
+    return len(np.unique(places)) / max(len(pts), 1)
+
+
 def _points_by_cell(point_cell, wanted_cells):
     """Indices of the points lying in each of ``wanted_cells`` (flat cell ids), as (cells_sorted, starts, idx):
     the points of ``cells_sorted[k]`` are ``idx[starts[k]:starts[k+1]]``."""
@@ -244,10 +284,12 @@ class Detect(Stage):
         if field.covered is None:  # the projection's local coordinates when it kept them (the same values)
             local_xy = field.points_xy(scan.points)
         gaps = self["gaps"]
+        lattice = False
         if gaps == "auto" and local_xy is not None:
             # chance gaps of a cell or more are rare on grid-like sampling, and the cell rule keeps each hole's
             # empty cells whole there; random and scanline sampling leave them everywhere
-            gaps = "cells" if len(local_xy) < 3 or grid_like(local_xy) else "sampling"
+            lattice = len(local_xy) >= 3 and grid_like(local_xy)
+            gaps = "cells" if len(local_xy) < 3 or lattice else "sampling"
         if gaps == "sampling" and local_xy is not None:
             try:
                 labels, windows, detection, det = sampling_labels(
@@ -263,6 +305,17 @@ class Detect(Stage):
                              " (auto: grid-like sampling)" if self["gaps"] == "auto" and local_xy is not None
                              else " (a mesh: its faces cover the cells)" if local_xy is None else "")}
         holes = self._holes(scan, field, labels, windows)
+        if lattice and not field.gridded:  # (a raster on its own grid: every missing node is an empty cell)
+            # grid-like sampling: holes smaller than a cell are the empty squares of two pitches
+            det, why = _lattice_gaps(field, local_xy)
+            if det is None:
+                detection["below_cell_rule"] = why
+            else:
+                _, on_scan_grid = _numbered(_detected_ids(field, det), det.n_holes)
+                below = int(det.n_holes - on_scan_grid[1:].sum())
+                detection.update(rule=detection["rule"] + f"; holes smaller than a cell: an empty square of "
+                                 f"{LATTICE_SQUARE:g} pitches (the pitch {det.cell:.6g})", pitch=float(det.cell),
+                                 found=detection["found"] + below, below_cell=below)
         if det is not None and detection["below_cell"]:
             # holes smaller than a cell of the fill's grid: cut in a finer grid of their own, filled at that
             # resolution (the detection grid is finer still, but its cells are not the data's)

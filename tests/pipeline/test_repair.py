@@ -213,8 +213,10 @@ def test_georeferenced_scan_fills_like_the_unshifted_one():
     assert np.allclose(za, zb, atol=1e-6)
 
 
-def test_holes_smaller_than_a_cell_are_filled_on_finer_cells():
-    # 64 holes 3.6 spacings across in a jittered grid, found by the sampling: 45 hold no empty cell of the
+@pytest.mark.parametrize("gaps", ["sampling", "auto"])
+def test_holes_smaller_than_a_cell_are_filled_on_finer_cells(gaps):
+    # 64 holes 3.6 spacings across in a jittered grid, found by the sampling rule, or by default (gaps = auto: the
+    # cell rule on grid-like sampling, plus its empty squares of two pitches): 45 hold no empty cell of the
     # 3-spacing grid (issue 14 measured 37 of 441 such holes getting points); each is cut in cells of 1.3 spacings
     # and filled there, its new points at the ring's density
     from scipy.spatial import cKDTree
@@ -229,9 +231,11 @@ def test_holes_smaller_than_a_cell_are_filled_on_finer_cells():
     def f(x, y):
         return np.sin(x / 2.0) * np.cos(y / 2.5)
 
-    res = repair(Scan(points=np.c_[xy, f(*xy.T)]), method="fill.biharmonic", settings={"detect.gaps": "sampling"})
+    res = repair(Scan(points=np.c_[xy, f(*xy.T)]), method="fill.biharmonic", settings={"detect.gaps": gaps})
     d = res.report["detection"]
     assert (d["found"], d["below_cell"], d["below_cell_cut"]) == (64, 45, 45)
+    if gaps == "auto":  # before the lattice rule: 19 holes, the others bridged by long triangles
+        assert d["gaps"] == "cells" and d["pitch"] == pytest.approx(1.0, rel=0.02)
     assert d["fine_cell"] == pytest.approx(res.report["frame"]["cell_size"] / 2)
     # the preview marks each hole below its resolution by a dot at its centroid
     from stages.export.preview import _markers

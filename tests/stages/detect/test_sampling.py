@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stages.detect.sampling import SamplingHoles, detect_sampling_holes
+from stages.detect.sampling import SamplingHoles, detect_sampling_holes, lattice_gaps
 from tests.stages.detect import clouds as synth
 from tests.stages.detect.clouds import Shape
 
@@ -201,6 +201,42 @@ def test_jittered_grid_441_tiny_holes():
     vor = synth.voronoi_areas(shapes)
     ratio, false = check(res, shapes, vor, max_false=0)
     assert res.n_holes == 441
+
+
+# ------------------------------------------------------------------------------------------------------------
+# 5b. the lattice rule of grid-like sampling (detect's gaps = auto): empty squares of two pitches
+
+
+@pytest.mark.parametrize("jitter, turn", [(0.3, 0.0), (0.3, 0.3), (0.45, 0.3)])
+def test_lattice_gaps_find_holes_three_pitches_across_and_no_chance_gaps(jitter, turn):
+    centres = [(30 + 35 * i + 0.4 * j, 30 + 35 * j + 0.3 * i) for i in range(6) for j in range(6)]
+    shapes = [Shape("disc", c, (1.5,)) for c in centres]  # 3 pitches across
+    xy, _ = synth.jittered_grid(240, 240, shapes, seed=3, jitter=jitter)
+    R = np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]])
+    found = lattice_gaps(xy @ R.T, pitch=1.0)
+    assert found.n_holes == len(centres)
+    # every gap is one of the holes: its cells' centres within the hole's disc grown by a cell
+    iy, ix = np.nonzero(found.labels)
+    at = (found.grid_origin + (np.c_[ix, iy] + 0.5) * found.cell) @ R  # back in the grid's frame
+    near = np.min(np.hypot(*(at[:, None, :] - np.array(centres)[None]).transpose(2, 0, 1)), axis=1)
+    assert near.max() < 1.5 + found.cell
+    hit = np.unique(np.argmin(np.hypot(*(at[:, None, :] - np.array(centres)[None]).transpose(2, 0, 1)), axis=1))
+    assert len(hit) == len(centres)
+    # the same lattice without holes: none
+    whole, _ = synth.jittered_grid(240, 240, [], seed=4, jitter=jitter)
+    assert lattice_gaps(whole @ R.T, pitch=1.0).n_holes == 0
+
+
+def test_lattice_gaps_border_is_outside_and_invalid_input():
+    xy, _ = synth.jittered_grid(60, 60, [], seed=5, jitter=0.3)
+    notch = xy[~((xy[:, 0] < 10) & (np.abs(xy[:, 1] - 30) < 3))]  # a bay open to the border: not a gap
+    assert lattice_gaps(notch, pitch=1.0).n_holes == 0
+    with pytest.raises(ValueError) as err:
+        lattice_gaps(np.zeros((5, 3)), pitch=1.0)
+    assert str(err.value) == "lattice_gaps: xy must have shape (N, 2) with N >= 3, got (5, 3)"
+    with pytest.raises(ValueError) as err:
+        lattice_gaps(xy, pitch=0.0)
+    assert str(err.value) == "lattice_gaps: pitch must be a positive finite number, got 0.0"
 
 
 # ------------------------------------------------------------------------------------------------------------

@@ -160,3 +160,21 @@ def test_grid_like_samples_keep_the_cell_rule():
     # the sampling rule drops the two one-cell chance gaps of this jittered grid and keeps its three holes
     assert sorted(h.cells for h in found.holes) == [1, 1, 106, 163, 512]
     assert sorted(h.cells for h in forced.holes) == [106, 163, 512]
+
+
+def test_lattice_rule_of_grid_like_clouds_needs_an_even_density():
+    # two jittered lattices side by side, pitches 1 and 1.5: the squares of one global pitch would be chance gaps of
+    # the sparser one, so the rule of holes smaller than a cell is not applied (and the report says why)
+    rng = np.random.default_rng(2)
+    dense = np.stack(np.meshgrid(np.arange(0, 300, 1.0), np.arange(0, 400, 1.0)), -1).reshape(-1, 2)
+    sparse = np.stack(np.meshgrid(np.arange(300, 600, 1.5), np.arange(0, 400, 1.5)), -1).reshape(-1, 2)
+    xy = np.r_[dense + rng.uniform(-0.3, 0.3, dense.shape), sparse + rng.uniform(-0.45, 0.45, sparse.shape)]
+    scan = Scan(points=np.c_[xy, 0.01 * np.sin(xy[:, 0] / 20)])
+    holes, det = Detect().detect(scan, Project().run(scan))
+    assert det["gaps"] == "cells" and "pitch" not in det
+    assert det["below_cell_rule"] == ("not applied: the density is uneven (3 x 3 blocks of cells from 0.47 to 1.42 x "
+                                      "the median)")
+    # one lattice: applied, no hole
+    one = Scan(points=np.c_[xy[:len(dense)], 0.0 * xy[:len(dense), 0]])
+    holes, det = Detect().detect(one, Project().run(one))
+    assert holes == [] and det["below_cell"] == 0 and det["pitch"] == pytest.approx(1.0, rel=0.02)
