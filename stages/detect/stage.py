@@ -155,24 +155,28 @@ def fine_field(scan: Scan, field: HeightField) -> HeightField:
                        spacing=field.spacing)
 
 
-#: the lattice rule of holes smaller than a cell holds where the points' density is even: the points of every
-#: 3 x 3 block of known cells within this factor of the median block (a density step would make the squares of the
-#: global pitch chance gaps of the sparser part)
+#: the lattice rule of holes smaller than a cell holds where the points' density is even: the points per known cell
+#: of every tile of EVEN_TILE x EVEN_TILE cells (at least three quarters known), from the 1st to the 99th percentile
+#: of the tiles, within EVEN_DENSITY of the median tile (a density step would make the squares of the global pitch
+#: chance gaps of the sparser part; tiles, not single cells, so that holes smaller than a cell do not read as one)
 EVEN_DENSITY = 1.25
+EVEN_TILE = 8
 
 
 def _lattice_gaps(field: HeightField, local_xy):
     """:func:`lattice_gaps` of a grid-like cloud at its pitch (``sqrt(known area / points)``), or (None, why) where
     its density is uneven."""
     n = field.count
-    full = ndimage.binary_erosion(n > 0, structure=_EIGHT, border_value=0)
-    block = ndimage.uniform_filter(n.astype(np.float64), size=3, mode="constant")[full]
-    if len(block) < 9:
-        return None, "not applied: fewer than 9 blocks of known cells to judge the density by"
-    lo, mid, hi = np.percentile(block, [1, 50, 99])
+    ty, tx = n.shape[0] // EVEN_TILE, n.shape[1] // EVEN_TILE
+    tiles = n[:ty * EVEN_TILE, :tx * EVEN_TILE].reshape(ty, EVEN_TILE, tx, EVEN_TILE)
+    points, known = tiles.sum(axis=(1, 3)), (tiles > 0).sum(axis=(1, 3))
+    judged = known >= 0.75 * EVEN_TILE ** 2
+    if judged.sum() < 4:
+        return None, f"not applied: fewer than 4 tiles of {EVEN_TILE} x {EVEN_TILE} known cells to judge the density by"
+    lo, mid, hi = np.percentile(points[judged] / known[judged], [1, 50, 99])
     if not (hi <= EVEN_DENSITY * mid and lo >= mid / EVEN_DENSITY):
-        return None, (f"not applied: the density is uneven (3 x 3 blocks of cells from {lo / mid:.2f} to "
-                      f"{hi / mid:.2f} x the median)")
+        return None, (f"not applied: the density is uneven (tiles of {EVEN_TILE} x {EVEN_TILE} cells from "
+                      f"{lo / mid:.2f} to {hi / mid:.2f} x the median's points a cell)")
     points = len(local_xy) * _distinct_share(field, local_xy)
     pitch = field.cell_size * np.sqrt(float((n > 0).sum()) / max(points, 1.0))
     return lattice_gaps(local_xy, pitch=pitch), None

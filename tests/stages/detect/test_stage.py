@@ -172,8 +172,8 @@ def test_lattice_rule_of_grid_like_clouds_needs_an_even_density():
     scan = Scan(points=np.c_[xy, 0.01 * np.sin(xy[:, 0] / 20)])
     holes, det = Detect().detect(scan, Project().run(scan))
     assert det["gaps"] == "cells" and "pitch" not in det
-    assert det["below_cell_rule"] == ("not applied: the density is uneven (3 x 3 blocks of cells from 0.47 to 1.42 x "
-                                      "the median)")
+    assert det["below_cell_rule"] == ("not applied: the density is uneven (tiles of 8 x 8 cells from 0.59 to 1.43 x "
+                                      "the median's points a cell)")
     # one lattice: applied, no hole
     one = Scan(points=np.c_[xy[:len(dense)], 0.0 * xy[:len(dense), 0]])
     holes, det = Detect().detect(one, Project().run(one))
