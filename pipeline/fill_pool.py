@@ -26,20 +26,15 @@ from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Callable, Sequence
 
-__all__ = ["fill_holes", "resolve_workers", "serial_in_this_context", "available_cores"]
+from stages.blocks import cores
+
+__all__ = ["fill_holes", "resolve_workers", "serial_in_this_context"]
 
 #: set inside a batch worker: "auto" means one process there (the batch already uses every core)
 _NESTED_CAP: contextvars.ContextVar[int | None] = contextvars.ContextVar("scanmend_fill_workers_cap", default=None)
 
 #: the jobs a forked child fills, by index (inherited through the fork: a 1 M-point scan is not pickled per hole)
 _FORKED: tuple | None = None
-
-
-def available_cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        return os.cpu_count() or 1
 
 
 @contextlib.contextmanager
@@ -58,7 +53,7 @@ def resolve_workers(workers, n_jobs: int) -> int:
     if n_jobs <= 1 or mp.current_process().daemon:
         return 1
     if workers == "auto":
-        n = available_cores()
+        n = cores()
         cap = _NESTED_CAP.get()
         if cap is not None:
             n = min(n, cap)

@@ -4,16 +4,15 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import os
 
 import click
 
+from stages.blocks import cores
+
 
 def default_workers() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover
-        return os.cpu_count() or 1
+    """One worker per core this process may run on."""
+    return cores()
 
 
 @contextlib.contextmanager

@@ -112,7 +112,8 @@ from scipy.spatial import cKDTree
 
 from stages.blocks import column_bounds, for_blocks
 
-__all__ = ["raster_lattice", "SamplingHoles", "detect_sampling_holes", "grid_like", "LatticeGaps", "lattice_gaps"]
+__all__ = ["raster_lattice", "SamplingHoles", "detect_sampling_holes", "grid_like", "LatticeGaps", "lattice_gaps",
+           "enclosed_labels"]
 
 _EIGHT = np.ones((3, 3), dtype=bool)
 _L1, _L2 = 0.01, 0.001          # tail-fit levels: chance gaps per point above q1, q2
@@ -1575,15 +1576,22 @@ def lattice_gaps(xy, *, pitch):
     # the outside: the squares connected to the grid's border through squares (the footprint's border and its bays;
     # through single empty cells the chance gaps of a jittered lattice would connect nearly everything)
     del empty, square
-    labels, n = ndimage.label(region, structure=_EIGHT)
-    del region
+    labels, n = enclosed_labels(region)
+    return LatticeGaps(cell=c, grid_origin=lo, shape=(ny, nx), labels=labels, n_holes=n)
+
+
+def enclosed_labels(mask):
+    """The 8-connected components of ``mask`` (bool (ny, nx)) that do not touch the grid's border, numbered 1..K in
+    the order scipy labels them; 0 elsewhere. Returns (labels, int32 (ny, nx); K)."""
+    labels, n = ndimage.label(mask, structure=_EIGHT)
     outside = np.zeros(n + 1, dtype=bool)
     outside[np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]])] = True
-    keep = np.flatnonzero(~outside[1:]) + 1  # 0: the cells no square covers
+    outside[0] = True
+    keep = np.flatnonzero(~outside)
     relabel = np.zeros(n + 1, dtype=np.int32)
     relabel[keep] = np.arange(1, len(keep) + 1, dtype=np.int32)
     np.take(relabel, labels, out=labels)  # in place: one grid of labels
-    return LatticeGaps(cell=c, grid_origin=lo, shape=(ny, nx), labels=labels, n_holes=int(len(keep)))
+    return labels, int(len(keep))
 
 
 def grid_like(xy, *, boxes=6) -> bool:

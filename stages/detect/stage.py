@@ -17,7 +17,7 @@ from stages.base import Option, Stage
 from stages.types import HeightField, Hole, Scan
 from stages.validate import choice, integer, none_or, number
 
-from .sampling import LATTICE_SQUARE, detect_sampling_holes, grid_like, lattice_gaps
+from .sampling import LATTICE_SQUARE, detect_sampling_holes, enclosed_labels, grid_like, lattice_gaps
 
 __all__ = ["Detect", "find_holes", "sampling_labels"]
 
@@ -45,16 +45,7 @@ def find_holes(known, *, ring_width=3):
     windows : list of (slice, slice)
         Per hole: its bounding box grown by ``ring_width`` (clipped to the grid).
     """
-    empty = ~np.asarray(known, dtype=bool)
-    labels, n = ndimage.label(empty, structure=_EIGHT)
-    border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
-    outside = np.zeros(n + 1, dtype=bool)
-    outside[border] = True
-    outside[0] = True
-    keep = np.flatnonzero(~outside)
-    relabel = np.zeros(n + 1, dtype=np.int32)
-    relabel[keep] = np.arange(1, len(keep) + 1, dtype=np.int32)
-    labels = relabel[labels]
+    labels, _ = enclosed_labels(~np.asarray(known, dtype=bool))
     return labels, _windows(labels, ring_width)
 
 
@@ -178,7 +169,7 @@ def _lattice_gaps(field: HeightField, local_xy):
         return None, (f"not applied: the density is uneven (tiles of {EVEN_TILE} x {EVEN_TILE} cells from "
                       f"{lo / mid:.2f} to {hi / mid:.2f} x the median's points a cell)")
     points = len(local_xy) * _distinct_share(field, local_xy)
-    pitch = field.cell_size * np.sqrt(float((n > 0).sum()) / max(points, 1.0))
+    pitch = field.cell_size * np.sqrt(float(field.known.sum()) / max(points, 1.0))
     return lattice_gaps(local_xy, pitch=pitch), None
 
 

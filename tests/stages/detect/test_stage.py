@@ -178,3 +178,12 @@ def test_lattice_rule_of_grid_like_clouds_needs_an_even_density():
     one = Scan(points=np.c_[xy[:len(dense)], 0.0 * xy[:len(dense), 0]])
     holes, det = Detect().detect(one, Project().run(one))
     assert holes == [] and det["below_cell"] == 0 and det["pitch"] == pytest.approx(1.0, rel=0.02)
+
+
+def test_lattice_rule_needs_enough_tiles_to_judge_the_density():
+    rng = np.random.default_rng(0)
+    xy = np.stack(np.meshgrid(np.arange(20.0), np.arange(20.0)), -1).reshape(-1, 2) + rng.uniform(-0.3, 0.3, (400, 2))
+    scan = Scan(points=np.c_[xy, 0.0 * xy[:, 0]])
+    holes, det = Detect().detect(scan, Project().run(scan))
+    assert det["gaps"] == "cells" and holes == []
+    assert det["below_cell_rule"] == "not applied: fewer than 4 tiles of 8 x 8 known cells to judge the density by"
