@@ -154,23 +154,51 @@ EVEN_DENSITY = 1.25
 EVEN_TILE = 8
 
 
-def _lattice_gaps(field: HeightField, local_xy):
-    """:func:`lattice_gaps` of a grid-like cloud at its pitch (``sqrt(known area / points)``), or (None, why) where
-    its density is uneven."""
+def _density_evenness(field: HeightField):
+    """Whether a grid-like cloud's density is even: (True, None); (False, why) where the points per known cell of
+    its tiles spread too far; (None, why) where there are too few tiles to judge them by."""
     n = field.count
     ty, tx = n.shape[0] // EVEN_TILE, n.shape[1] // EVEN_TILE
     tiles = n[:ty * EVEN_TILE, :tx * EVEN_TILE].reshape(ty, EVEN_TILE, tx, EVEN_TILE)
     points, known = tiles.sum(axis=(1, 3)), (tiles > 0).sum(axis=(1, 3))
     judged = known >= 0.75 * EVEN_TILE ** 2
     if judged.sum() < 4:
-        return None, f"not applied: fewer than 4 tiles of {EVEN_TILE} x {EVEN_TILE} known cells to judge the density by"
+        return None, f"fewer than 4 tiles of {EVEN_TILE} x {EVEN_TILE} known cells to judge the density by"
     lo, mid, hi = np.percentile(points[judged] / known[judged], [1, 50, 99])
     if not (hi <= EVEN_DENSITY * mid and lo >= mid / EVEN_DENSITY):
-        return None, (f"not applied: the density is uneven (tiles of {EVEN_TILE} x {EVEN_TILE} cells from "
-                      f"{lo / mid:.2f} to {hi / mid:.2f} x the median's points a cell)")
+        return False, (f"the density is uneven (tiles of {EVEN_TILE} x {EVEN_TILE} cells from "
+                       f"{lo / mid:.2f} to {hi / mid:.2f} x the median's points a cell)")
+    return True, None
+
+
+#: a grid-like cloud takes the sampling rule where its sparsest tiles of EVEN_TILE x EVEN_TILE cells (1st
+#: percentile of those at least half known) hold less than this share of the median tile's points a known cell: a
+#: density step the cell rule cannot take. Two jittered lattices side by side, pitch 1 and p: p = 2 gives 0.32 (the
+#: cell rule: 997 chance holes in 170 k points), p = 3 0.21 (18); p = 1.5 0.59 (none). Real grid-like scans, whose
+#: dropouts leave partly covered cells, 0.58-1.0 (the fidelity suite's disparity map 0.64, range scan 0.58, DEMs
+#: 0.89-1.0; the sample scans 0.66-0.89)
+DENSITY_STEP = 0.4
+
+
+def _density_step(field: HeightField):
+    """The sparsest tiles' points a known cell, as a share of the median tile's (see :data:`DENSITY_STEP`), or None
+    when fewer than 4 tiles are at least half known."""
+    n = field.count
+    ty, tx = n.shape[0] // EVEN_TILE, n.shape[1] // EVEN_TILE
+    tiles = n[:ty * EVEN_TILE, :tx * EVEN_TILE].reshape(ty, EVEN_TILE, tx, EVEN_TILE)
+    points, known = tiles.sum(axis=(1, 3)), (tiles > 0).sum(axis=(1, 3))
+    judged = known >= EVEN_TILE ** 2 / 2
+    if judged.sum() < 4:
+        return None
+    lo, mid = np.percentile(points[judged] / known[judged], [1, 50])
+    return float(lo / mid)
+
+
+def _lattice_gaps(field: HeightField, local_xy):
+    """:func:`lattice_gaps` of a grid-like cloud of even density at its pitch (``sqrt(known area / points)``)."""
     points = len(local_xy) * _distinct_share(field, local_xy)
     pitch = field.cell_size * np.sqrt(float(field.known.sum()) / max(points, 1.0))
-    return lattice_gaps(local_xy, pitch=pitch), None
+    return lattice_gaps(local_xy, pitch=pitch)
 
 
 def _distinct_share(field: HeightField, local_xy, *, window=40, least=5000):
@@ -279,12 +307,17 @@ class Detect(Stage):
         if field.covered is None:  # the projection's local coordinates when it kept them (the same values)
             local_xy = field.points_xy(scan.points)
         gaps = self["gaps"]
-        lattice = False
+        lattice, step = False, None
         if gaps == "auto" and local_xy is not None:
             # chance gaps of a cell or more are rare on grid-like sampling, and the cell rule keeps each hole's
             # empty cells whole there; random and scanline sampling leave them everywhere
             lattice = len(local_xy) >= 3 and grid_like(local_xy)
             gaps = "cells" if len(local_xy) < 3 or lattice else "sampling"
+            step = None if not lattice or field.gridded else _density_step(field)
+            if step is not None and step < DENSITY_STEP:
+                # a density step: the cells of the denser part's spacing are chance gaps of the sparser part; the
+                # sampling rule judges each place by its own spacing
+                lattice, gaps = False, "sampling"
         if gaps == "sampling" and local_xy is not None:
             try:
                 labels, windows, detection, det = sampling_labels(
@@ -292,6 +325,10 @@ class Detect(Stage):
                     false_rate=self["false_rate"], min_spacings=self["min_spacings"])
             except ValueError as err:
                 raise self.error(f"{scan.label}: {err}") from None
+            if step is not None and step < DENSITY_STEP:
+                detection["auto"] = (f"grid-like sampling with a density step (tiles of {EVEN_TILE} x {EVEN_TILE} "
+                                     f"cells down to {step:.2f} x the median's points a known cell, below "
+                                     f"{DENSITY_STEP:g}): the sampling rule")
         else:
             det = None
             labels, windows = find_holes(field.known, ring_width=w)
@@ -300,12 +337,13 @@ class Detect(Stage):
                              " (auto: grid-like sampling)" if self["gaps"] == "auto" and local_xy is not None
                              else " (a mesh: its faces cover the cells)" if local_xy is None else "")}
         holes = self._holes(scan, field, labels, windows)
-        if lattice and not field.gridded:  # (a raster on its own grid: every missing node is an empty cell)
-            # grid-like sampling: holes smaller than a cell are the empty squares of two pitches
-            det, why = _lattice_gaps(field, local_xy)
-            if det is None:
-                detection["below_cell_rule"] = why
+        if lattice and not field.gridded:
+            # grid-like sampling of even density: holes smaller than a cell are the empty squares of two pitches
+            even, why = _density_evenness(field)
+            if not even:
+                detection["below_cell_rule"] = f"not applied: {why}"
             else:
+                det = _lattice_gaps(field, local_xy)
                 _, on_scan_grid = _numbered(_detected_ids(field, det), det.n_holes)
                 below = int(det.n_holes - on_scan_grid[1:].sum())
                 detection.update(rule=detection["rule"] + f"; holes smaller than a cell: an empty square of "

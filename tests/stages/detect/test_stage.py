@@ -156,26 +156,64 @@ def test_random_cloud_repair_adds_points_in_its_holes_only():
 def test_grid_like_samples_keep_the_cell_rule():
     found = inspect(SAMPLES / "nielson_georef.las", resolve_pipeline(None))
     assert found.detection["gaps"] == "cells" and found.detection["rule"].endswith("(auto: grid-like sampling)")
+    assert "auto" not in found.detection
     forced = inspect(SAMPLES / "nielson_georef.las", resolve_pipeline(None, settings={"detect.gaps": "sampling"}))
     # the sampling rule drops the two one-cell chance gaps of this jittered grid and keeps its three holes
     assert sorted(h.cells for h in found.holes) == [1, 1, 106, 163, 512]
     assert sorted(h.cells for h in forced.holes) == [106, 163, 512]
 
 
-def test_lattice_rule_of_grid_like_clouds_needs_an_even_density():
-    # two jittered lattices side by side, pitches 1 and 1.5: the squares of one global pitch would be chance gaps of
-    # the sparser one, so the rule of holes smaller than a cell is not applied (and the report says why)
+def _two_lattices(sparse_pitch, shapes):
+    from tests.stages.detect.clouds import cut
+
     rng = np.random.default_rng(2)
     dense = np.stack(np.meshgrid(np.arange(0, 300, 1.0), np.arange(0, 400, 1.0)), -1).reshape(-1, 2)
-    sparse = np.stack(np.meshgrid(np.arange(300, 600, 1.5), np.arange(0, 400, 1.5)), -1).reshape(-1, 2)
-    xy = np.r_[dense + rng.uniform(-0.3, 0.3, dense.shape), sparse + rng.uniform(-0.45, 0.45, sparse.shape)]
-    scan = Scan(points=np.c_[xy, 0.01 * np.sin(xy[:, 0] / 20)])
+    sparse = np.stack(np.meshgrid(np.arange(300, 600, sparse_pitch), np.arange(0, 400, sparse_pitch)),
+                      -1).reshape(-1, 2)
+    xy = np.r_[dense + rng.uniform(-0.3, 0.3, dense.shape),
+               sparse + rng.uniform(-0.3 * sparse_pitch, 0.3 * sparse_pitch, sparse.shape)]
+    xy = cut(xy, shapes)
+    return Scan(points=np.c_[xy, 0.01 * np.sin(xy[:, 0] / 20)])
+
+
+@pytest.mark.parametrize("sparse_pitch, cell_rule_holes", [(2.0, 997), (3.0, 18)])
+def test_grid_like_cloud_with_a_density_step_takes_the_sampling_rule(sparse_pitch, cell_rule_holes):
+    # two jittered lattices side by side, pitches 1 and 2 or 3: the cells of the denser part are chance gaps of the
+    # sparser one
+    shapes = [Shape("disc", (150, 200), (12,)), Shape("disc", (450, 200), (15,)), Shape("disc", (80, 80), (3,))]
+    scan = _two_lattices(sparse_pitch, shapes)
+    field = Project().run(scan)
+    holes, det = Detect().detect(scan, field)
+    assert det["gaps"] == "sampling"
+    step = {2.0: "0.28", 3.0: "0.21"}[sparse_pitch]
+    assert det["auto"] == (f"grid-like sampling with a density step (tiles of 8 x 8 cells down to {step} x the "
+                           "median's points a known cell, below 0.4): the sampling rule")
+    assert det["pitch"] is None and "below_cell_rule" not in det  # (no lattice rule: no pitch of one)
+    assert len(holes) == 3
+    centres = field.frame.to_scan(np.c_[[h.centroid for h in holes], np.zeros(3)])[:, :2]
+    for sh in shapes:
+        assert sh.contains(centres).sum() == 1, sh
+    assert len(Detect(gaps="cells").detect(scan, field)[0]) == cell_rule_holes
+
+
+def test_lattice_rule_of_grid_like_clouds_needs_an_even_density():
+    # pitches 1 and 1.5 side by side: the cell rule holds (the sparser lattice still fills its cells), but the
+    # squares of one global pitch would be chance gaps of the sparser one, so the rule of holes smaller than a cell
+    # is not applied (and the report says why)
+    shapes = [Shape("disc", (150, 200), (12,)), Shape("disc", (450, 200), (15,)), Shape("disc", (80, 80), (3,))]
+    scan = _two_lattices(1.5, shapes)
     holes, det = Detect().detect(scan, Project().run(scan))
-    assert det["gaps"] == "cells" and "pitch" not in det
-    assert det["below_cell_rule"] == ("not applied: the density is uneven (tiles of 8 x 8 cells from 0.59 to 1.43 x "
+    assert det["gaps"] == "cells" and "pitch" not in det and "auto" not in det
+    assert det["below_cell_rule"] == ("not applied: the density is uneven (tiles of 8 x 8 cells from 0.47 to 1.18 x "
                                       "the median's points a cell)")
-    # one lattice: applied, no hole
-    one = Scan(points=np.c_[xy[:len(dense)], 0.0 * xy[:len(dense), 0]])
+    assert len(holes) == 3
+
+
+def test_lattice_rule_of_grid_like_clouds_of_even_density():
+    rng = np.random.default_rng(2)
+    dense = np.stack(np.meshgrid(np.arange(0, 300, 1.0), np.arange(0, 400, 1.0)), -1).reshape(-1, 2)
+    xy = dense + rng.uniform(-0.3, 0.3, dense.shape)
+    one = Scan(points=np.c_[xy, 0.0 * xy[:, 0]])
     holes, det = Detect().detect(one, Project().run(one))
     assert holes == [] and det["below_cell"] == 0 and det["pitch"] == pytest.approx(1.0, rel=0.02)
 
