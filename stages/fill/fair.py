@@ -244,11 +244,32 @@ def distance_to_triangles(points, vertices, faces, *, chunk=1 << 20):
     f = np.asarray(faces, dtype=np.int64)
     if not len(f):
         return np.full(len(p), np.inf)
+    if len(p) * len(f) > 1 << 15:
+        return _distance_near_triangles(p, v, f)
     a, b, c = v[f[:, 0]][None], v[f[:, 1]][None], v[f[:, 2]][None]
     out = np.empty(len(p))
     step = max(1, int(chunk) // len(f))
     for s in range(0, len(p), step):
         out[s:s + step] = _point_triangle_distance(p[s:s + step, None, :], a, b, c).min(axis=1)
+    return out
+
+
+def _distance_near_triangles(p, v, f):
+    """:func:`distance_to_triangles`, each point tried only against the triangles that can be nearest: those whose
+    centroid lies within the nearest centroid's distance plus the largest centroid-to-corner distance (a triangle
+    farther than that is farther than the nearest centroid's own triangle)."""
+    from scipy.spatial import cKDTree
+
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    centroid = (a + b + c) / 3.0
+    reach = float(np.linalg.norm(np.stack([a, b, c]) - centroid, axis=-1).max())
+    tree = cKDTree(centroid)
+    nearest, _ = tree.query(p)
+    near = tree.query_ball_point(p, nearest + reach)
+    owner = np.repeat(np.arange(len(p)), [len(n) for n in near])
+    tri = np.concatenate([np.asarray(n, dtype=np.int64) for n in near])
+    out = np.full(len(p), np.inf)
+    np.minimum.at(out, owner, _point_triangle_distance(p[owner], a[tri], b[tri], c[tri]))
     return out
 
 

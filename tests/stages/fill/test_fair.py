@@ -96,3 +96,23 @@ def test_faces_near_grows_by_rings():
     assert np.array_equal(faces_near(f, inner, rings=6), f)
     with pytest.raises(ValueError, match="faces_near: rings must be >= 1, got 0"):
         faces_near(f, inner, rings=0)
+
+
+def test_distance_to_triangles_is_exact_with_its_near_triangle_search():
+    # a patch of a few hundred faces and points around it (the near-triangle search: more than 2**15 pairs) against
+    # every pair tried; and the closest point of a known triangle
+    from scipy.spatial import Delaunay
+
+    from stages.fill.fair import _point_triangle_distance, distance_to_triangles
+
+    rng = np.random.default_rng(0)
+    xx, yy = np.meshgrid(np.linspace(0, 1, 25), np.linspace(0, 1, 25))
+    v = np.c_[xx.ravel(), yy.ravel(), 0.1 * np.sin(3 * xx.ravel())]
+    f = Delaunay(v[:, :2]).simplices
+    p = np.c_[rng.uniform(-0.2, 1.2, (400, 2)), rng.normal(0, 0.1, 400)]
+    assert len(p) * len(f) > 1 << 15
+    every = _point_triangle_distance(p[:, None], v[f[:, 0]][None], v[f[:, 1]][None], v[f[:, 2]][None]).min(axis=1)
+    np.testing.assert_array_equal(distance_to_triangles(p, v, f), every)
+    tri = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    d = distance_to_triangles(np.array([[0.2, 0.2, 0.5], [2.0, 0.0, 0.0], [-1.0, -1.0, 0.0]]), tri, [[0, 1, 2]])
+    np.testing.assert_allclose(d, [0.5, 1.0, np.sqrt(2.0)])
