@@ -297,11 +297,16 @@ def choose_fairing(site: Site, patch, fill) -> Site:
 
     The problems and the score are fill.auto's (:func:`stages.fill.auto.cross_validation_problems`: copies of the
     hole moved into the known data of the site's own height field where they fit, and the band of its ring; their
-    vertices held out; the weighted geometric mean of the errors in height over the frame). The fill's errors are
-    the ones its cross-validation measured (fill.auto's chosen candidate), or one more fill of a problem; fairing's
-    close each problem's loop in the neighbourhood's mesh (:func:`stages.fill.fair.fair_loop`, by per-vertex means
-    and by the Laplace-Beltrami operator: the better of the two is compared), read as a graph over the frame. An
-    object's neighbourhood (one hole diameter) rarely holds a copy: the band decides.
+    vertices held out; the weighted geometric mean of the errors in height over the frame). Both ways are scored as
+    they would be joined to the mesh, piecewise linear at the rim's edge length: fairing closes each problem's loop
+    in the neighbourhood's mesh (:func:`stages.fill.fair.fair_loop`, by per-vertex means and by the
+    Laplace-Beltrami operator: the better of the two is compared), read as a graph over the frame; fill.auto's
+    chosen candidate re-fills each problem, and its surface is triangulated as the stitch triangulates a patch
+    (:func:`_shipped_fill_error`). An object's neighbourhood (one hole diameter) rarely holds a copy: the band
+    decides. Scoring the fill's smooth surface instead (its cross-validation errors) left out the error of its
+    triangles, which on curved surfaces is most of it: on 22 held-out holes of spheres, tori, rounded boxes and
+    bunnies the geometric mean of the chosen way's error over the best way's went 1.34 -> 1.19 (benchmarks/README.md,
+    "Object scans").
 
     Only mesh holes filled by fill.auto, without a volume, area or curvature target (fairing has none), not after
     a fallback, and whose rim faces tilt at least :data:`FAIR_MIN_TILT` in the frame. The band is held out next to
@@ -312,14 +317,13 @@ def choose_fairing(site: Site, patch, fill) -> Site:
     there (a rounded box's two holes: 3x fairing's on the band, a third of it in the hole), where fill.auto's
     candidates fit robust centre heights.
     """
-    from stages.fill.auto import CANDIDATES, cross_validation_problems, held_out_error, score, usable_problem
+    from stages.fill.auto import CANDIDATES, cross_validation_problems, score, usable_problem
 
     if (fill.name != "fill.auto" or site.hole is None or site.skip_reason is not None or site.fair_faces is None
             or site.scan is None or not site.scan.is_mesh or patch is None or patch.surface is None
             or patch.status != "filled" or _has_target(patch.target) or (site.rim_tilt or 0.0) < FAIR_MIN_TILT):
         return site
-    params, cv = patch.params or {}, (patch.extra or {}).get("auto_cv") or {}
-    key = params.get("candidate")
+    key = (patch.params or {}).get("candidate")
     if key not in CANDIDATES:
         return site
     what = f"fill.auto's {key}"
@@ -327,10 +331,10 @@ def choose_fairing(site: Site, patch, fill) -> Site:
     if not problems:
         return site
     loc = site.field.frame.to_local(site.scan.points)
-    fill_errors = list(cv[key]) if key in cv and len(cv[key]) == len(problems) else [None] * len(problems)
+    fill_errors = [None] * len(problems)
     from .registry import STAGES
 
-    name, opts = CANDIDATES[key]  # the chosen candidate re-fills what fill.auto's cross-validation did not run
+    name, opts = CANDIDATES[key]
     stage = STAGES[name](**opts)
     fair_errors = {False: [], True: []}  # per fairing operator (Laplace-Beltrami or not): its errors
     for j, (ph, idx, masked, _) in enumerate(problems):
@@ -339,12 +343,12 @@ def choose_fairing(site: Site, patch, fill) -> Site:
             for errs in fair_errors.values():
                 errs.append(None)
             continue
+        try:
+            fill_errors[j] = _shipped_fill_error(site, idx, loc, ph.centroid, stage.fill_surface(site.scan, masked, ph))
+        except Exception:  # the fill cannot re-fill this problem: nothing to compare with
+            return site
         if fill_errors[j] is None:
-            try:
-                surface = stage.fill_surface(site.scan, masked, ph)
-                fill_errors[j] = held_out_error(site.field, idx, surface(loc[idx, :2]) - loc[idx, 2])[0]
-            except Exception:  # the fill cannot re-fill this problem: nothing to compare with
-                return site
+            return site
         for lb, errs in fair_errors.items():
             errs.append(_fairing_error(site, idx, loc, ph.centroid, laplace_beltrami=lb))
     fill_score = score(fill_errors, problems)
@@ -380,21 +384,17 @@ def _has_target(target) -> bool:
 FAIR_COVER = 0.95
 
 
-def _fairing_error(site: Site, idx, loc, centroid, *, laplace_beltrami):
-    """3D fairing's error on a problem of :func:`choose_fairing` (held-out vertices ``idx`` of the site's mesh,
-    ``loc`` its vertices in the frame, the problem's hole ``centroid`` there), or None where it cannot be
-    measured."""
+def _problem_loop(site: Site, idx, loc, centroid):
+    """A problem's loop in the neighbourhood's mesh without its held-out vertices ``idx`` (the smallest loop round
+    the problem's hole ``centroid`` in the frame), and those faces; (None, faces) when there is none."""
     from matplotlib.path import Path as PolyPath
 
-    from stages.fill.auto import held_out_error
-    from stages.fill.fair import fair_loop, heights_on_triangles
-    from stages.stitch import boundary_loops, loop_edge_length
+    from stages.stitch import boundary_loops
 
-    pts = site.scan.points
     faces = np.asarray(site.scan.faces, dtype=np.int64)
     kept = faces[~np.isin(faces, idx).any(axis=1)]
     best = None
-    for loop in boundary_loops(kept):  # the problem's hole: the smallest loop round its centroid
+    for loop in boundary_loops(kept):
         if len(loop) < 3 or len(np.unique(loop)) != len(loop):
             continue
         xy = loc[loop, :2]
@@ -403,9 +403,51 @@ def _fairing_error(site: Site, idx, loc, centroid, *, laplace_beltrami):
         area = abs(0.5 * float(np.sum(xy[:, 0] * np.roll(xy[:, 1], -1) - np.roll(xy[:, 0], -1) * xy[:, 1])))
         if best is None or area < best[0]:
             best = (area, loop)
-    if best is None:
+    return (None if best is None else best[1]), kept
+
+
+def _shipped_fill_error(site: Site, idx, loc, centroid, surface):
+    """A fill's error on a problem as the stitch would join it (the error fairing's patch is read with): sites at
+    the loop's edge length inside the problem's loop, heights from ``surface``, triangulated with the loop's own
+    vertices and edges kept, read at the held-out vertices; None where it cannot be."""
+    from matplotlib.path import Path as PolyPath
+
+    from stages.fill.auto import held_out_error
+    from stages.fill.fair import heights_on_triangles
+    from stages.stitch import _jittered_sites, _segment_distance, close_loop, loop_edge_length
+
+    loop, _ = _problem_loop(site, idx, loc, centroid)
+    if loop is None:
         return None
-    loop = best[1]
+    rim_xy = loc[loop, :2]
+    edge = loop_edge_length(site.scan.points[loop])
+    xy = _jittered_sites(rim_xy.min(axis=0), rim_xy.max(axis=0), edge, seed=0)
+    keep = PolyPath(rim_xy).contains_points(xy)
+    keep[keep] = _segment_distance(xy[keep], rim_xy, np.roll(rim_xy, -1, axis=0)) > 0.4 * edge
+    xy = xy[keep]
+    try:
+        tri = close_loop(rim_xy, xy)
+    except ValueError:
+        return None
+    z = heights_on_triangles(np.c_[np.r_[rim_xy, xy], np.r_[loc[loop, 2], surface(xy)]], tri, loc[idx, :2])
+    ok = np.isfinite(z)
+    if ok.mean() < FAIR_COVER:
+        return None
+    return held_out_error(site.field, idx[ok], z[ok] - loc[idx[ok], 2])[0]
+
+
+def _fairing_error(site: Site, idx, loc, centroid, *, laplace_beltrami):
+    """3D fairing's error on a problem of :func:`choose_fairing` (held-out vertices ``idx`` of the site's mesh,
+    ``loc`` its vertices in the frame, the problem's hole ``centroid`` there), or None where it cannot be
+    measured."""
+    from stages.fill.auto import held_out_error
+    from stages.fill.fair import fair_loop, heights_on_triangles
+    from stages.stitch import loop_edge_length
+
+    pts = site.scan.points
+    loop, kept = _problem_loop(site, idx, loc, centroid)
+    if loop is None:
+        return None
     try:
         inner, tri = fair_loop(pts, faces_near(kept, loop, rings=2), loop, edge=loop_edge_length(pts[loop]),
                                laplace_beltrami=laplace_beltrami)

@@ -114,6 +114,46 @@ def test_fairing_replaces_a_height_field_fill_where_it_cross_validates_better():
     assert float(np.sqrt(np.mean(_truth_distance(box.scan.points, box.scan.faces, removed) ** 2))) < 1.5e-3
 
 
+def test_the_fill_is_scored_by_the_triangles_it_is_joined_with():
+    # the exact sphere as the fill's surface: nothing to hold against it as a surface, but joined as triangles at
+    # the rim's edge length it errs by about their chord error (edge^2 / 8R; measured 1.8-2.0x with the jittered
+    # sites), as fairing's patch is read
+    from pipeline.objects import _shipped_fill_error
+    from stages.fill.auto import cross_validation_problems, held_out_error
+    from stages.stitch import loop_edge_length
+
+    v, f, _ = _cut(objects.sphere(subdivisions=4), [0.25, 0.15], 2)
+    pipe = resolve_pipeline(None)
+    sites = find_sites(Scan(points=v, faces=f), pipe["project"], pipe["detect"])[0]
+    assert len(sites) == 2
+    for site in sites:
+        loc = site.field.frame.to_local(site.scan.points)
+        c = site.field.frame.to_local(np.zeros((1, 3)))[0]  # the sphere's centre in the frame (radius 1)
+
+        def sphere(xy):
+            return c[2] + np.sqrt(np.maximum(1.0 - (xy[:, 0] - c[0]) ** 2 - (xy[:, 1] - c[1]) ** 2, 0.0))
+
+        (ph, idx, _, label), = cross_validation_problems(site.scan, site.field, site.hole, folds=3)
+        assert label == "band of the ring"
+        assert held_out_error(site.field, idx, sphere(loc[idx, :2]) - loc[idx, 2])[0] < 1e-12
+        chord = loop_edge_length(v[site.rim]) ** 2 / 8.0
+        assert 1.0 * chord < _shipped_fill_error(site, idx, loc, ph.centroid, sphere) < 3.0 * chord
+
+
+def test_a_sphere_s_holes_are_faired_where_the_fill_s_triangles_err_more():
+    # scored as joined, the height-field fill loses to Laplace-Beltrami fairing on both holes (measured RMS from the
+    # removed surface 5.1e-4; 1.15e-3 with the fills, without the comparison; the flat rim fill is worse still)
+    v, f, removed = _cut(objects.sphere(subdivisions=4), [0.25, 0.15], 2)
+    r = repair(Scan(points=v, faces=f))
+    assert [h["method"] for h in r.report["holes"]] == ["stitch (3D fairing)"] * 2
+    assert all(h["reason"].startswith("3D fairing (the Laplace-Beltrami operator)") for h in r.report["holes"])
+    off = repair(Scan(points=v, faces=f), settings={"stitch.fair_compare": False})
+    rms = float(np.sqrt(np.mean(_truth_distance(r.scan.points, r.scan.faces, removed) ** 2)))
+    rms_off = float(np.sqrt(np.mean(_truth_distance(off.scan.points, off.scan.faces, removed) ** 2)))
+    flat = float(np.sqrt(np.mean(_truth_distance(v, _rim_only_fill(v, f), removed) ** 2)))
+    assert rms < 7e-4 < rms_off < flat
+
+
 def test_the_sample_bunny_is_repaired_by_default():
     from pathlib import Path
 
