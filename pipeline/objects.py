@@ -291,7 +291,7 @@ def _hole_inside(holes, field, rim_xy):
     return best
 
 
-def choose_fairing(site: Site, patch, fill) -> Site:
+def choose_fairing(site: Site, patch, fill, *, points=None, welded_faces=None) -> Site:
     """``site``, or a copy of it marked for 3D fairing (``fair_reason``, ``fair_cv``), when 3D fairing re-fills the
     known surface next to the hole better than the height-field fill that filled it.
 
@@ -317,7 +317,7 @@ def choose_fairing(site: Site, patch, fill) -> Site:
     there (a rounded box's two holes: 3x fairing's on the band, a third of it in the hole), where fill.auto's
     candidates fit robust centre heights.
     """
-    from stages.fill.auto import CANDIDATES, cross_validation_problems, score, usable_problem
+    from stages.fill.auto import BAND_LABEL, CANDIDATES, cross_validation_problems, score, usable_problem
 
     if (fill.name != "fill.auto" or site.hole is None or site.skip_reason is not None or site.fair_faces is None
             or site.scan is None or not site.scan.is_mesh or patch is None or patch.surface is None
@@ -337,7 +337,10 @@ def choose_fairing(site: Site, patch, fill) -> Site:
     name, opts = CANDIDATES[key]
     stage = STAGES[name](**opts)
     fair_errors = {False: [], True: []}  # per fairing operator (Laplace-Beltrami or not): its errors
-    for j, (ph, idx, masked, _) in enumerate(problems):
+    for j, (ph, idx, masked, label) in enumerate(problems):
+        if (label == BAND_LABEL and points is not None and usable_problem(problems[j])
+                and _problem_loop(site, idx, loc, ph.centroid)[0] is None):
+            return _faired_beyond_the_height_field(site, what, points, welded_faces)
         if not usable_problem(problems[j]):
             fill_errors[j] = None
             for errs in fair_errors.values():
@@ -365,6 +368,25 @@ def choose_fairing(site: Site, patch, fill) -> Site:
                    fair_cv={"fairing": float(fair_score), "fill": float(fill_score), "fill_method": what,
                             "fairing_laplace_beltrami": None if not np.isfinite(scores[True]) else float(scores[True]),
                             "fairing_means": None if not np.isfinite(scores[False]) else float(scores[False])})
+
+
+def _faired_beyond_the_height_field(site: Site, what, points, welded_faces) -> Site:
+    """``site`` marked for 3D fairing because the band of its ring reaches past the part of its neighbourhood that
+    is a height field over its frame (the kept faces leave no loop round the hole): at the band's scale the hole is
+    no height field, as a steep one is not, and its fill cannot be compared there; the fairing operator is chosen on
+    the band in 3D (:func:`choose_fairing_operator`). A torus hole with a 34-degree rim (held-out cut): its fill
+    1.8e-3 of the diagonal, Laplace-Beltrami fairing 1.6e-4 (benchmarks/README.md, "Object scans")."""
+    errors = _fairing_band_errors(site.rim, points, welded_faces)
+    if errors is None:
+        return site
+    lb = errors[True] < errors[False]
+    how = "the Laplace-Beltrami operator" if lb else "per-vertex means"
+    reason = (f"3D fairing ({how}): a band of the ring reaches past the surface around the hole that is a height "
+              f"field over its frame, so {what} cannot be compared with fairing there (the band in 3D: RMS "
+              f"{errors[True]:.3g} by Laplace-Beltrami fairing, {errors[False]:.3g} by means)")
+    return replace(site, fair_reason=reason, fair_laplace_beltrami=lb,
+                   fair_cv={"fairing": min(errors.values()), "fill": None, "fill_method": what,
+                            "fairing_laplace_beltrami": errors[True], "fairing_means": errors[False]})
 
 
 #: holes whose rim faces tilt less than this (degrees, mean, in the hole's frame) keep their height-field fill. On
@@ -471,13 +493,22 @@ def choose_fairing_operator(site: Site, points, welded_faces) -> Site:
     as the truth would: Laplace-Beltrami for the bunny's folded one (in the hole 6.5e-4 against 1.84e-3 of the
     diagonal), means round the bone's thin parts (4.3e-3 against 1.2e-2 overall).
     """
+    if site.skip_reason is None or site.fair_faces is None or len(site.rim) < 3:
+        return site
+    errors = _fairing_band_errors(site.rim, points, welded_faces)
+    if errors is None or not errors[True] < errors[False]:
+        return site
+    return replace(site, fair_laplace_beltrami=True,
+                   fair_cv={"band_rmse_laplace_beltrami": errors[True], "band_rmse_means": errors[False]})
+
+
+def _fairing_band_errors(rim, points, welded_faces):
+    """:func:`choose_fairing_operator`'s band problem in 3D: {laplace_beltrami (bool): RMS distance of the held-out
+    band to that fairing's patch}, or None where it cannot be set up or a fairing fails."""
     from stages.fill.auto import band_width
     from stages.fill.fair import distance_to_triangles, fair_loop
     from stages.stitch import boundary_loops, loop_edge_length
 
-    if site.skip_reason is None or site.fair_faces is None or len(site.rim) < 3:
-        return site
-    rim = site.rim
     b = band_width(len(rim) / (2 * np.pi))  # fill.auto's rule, the radius in edge lengths
     near = faces_near(welded_faces, rim, rings=b + 3)
     held = np.setdiff1d(np.unique(faces_near(near, rim, rings=b)), rim)
@@ -486,7 +517,7 @@ def choose_fairing_operator(site: Site, points, welded_faces) -> Site:
     loops = [lp for lp in boundary_loops(annulus)
              if len(lp) >= 3 and len(np.unique(lp)) == len(lp) and np.isin(lp, rim_next).all()]
     if not loops or not len(held):
-        return site
+        return None
     loop = max(loops, key=len)  # the grown hole's loop (the band's outer side)
     edge = loop_edge_length(points[rim])
     errors = {}
@@ -494,10 +525,7 @@ def choose_fairing_operator(site: Site, points, welded_faces) -> Site:
         try:
             inner, tri = fair_loop(points, faces_near(annulus, loop, rings=2), loop, edge=edge, laplace_beltrami=lb)
         except (ValueError, RuntimeError):
-            return site
+            return None
         d = distance_to_triangles(points[held], np.r_[points[loop], inner], tri)
         errors[lb] = float(np.sqrt(np.mean(d * d)))
-    if not errors[True] < errors[False]:
-        return site
-    return replace(site, fair_laplace_beltrami=True,
-                   fair_cv={"band_rmse_laplace_beltrami": errors[True], "band_rmse_means": errors[False]})
+    return errors

@@ -285,7 +285,8 @@ def _repair_local(found, pipe, say, timings, t_all, outdir, stem) -> RepairResul
         with one_blas_thread():  # it re-runs fills: on one thread, as they ran
             found = replace(found, sites=[
                 choose_fairing_operator(s, scan.points, welded) if s.skip_reason is not None
-                else choose_fairing(s, by_id.get(s.id), fill) for s in found.sites])
+                else choose_fairing(s, by_id.get(s.id), fill, points=scan.points, welded_faces=welded)
+                for s in found.sites])
         timings["fill"] += time.perf_counter() - t
     say("stitching")
     t = time.perf_counter()

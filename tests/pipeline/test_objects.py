@@ -154,6 +154,24 @@ def test_a_sphere_s_holes_are_faired_where_the_fill_s_triangles_err_more():
     assert rms < 7e-4 < rms_off < flat
 
 
+def test_a_hole_whose_band_leaves_the_height_field_is_faired():
+    # a torus hole with a 34-degree rim: the band of its ring reaches past the part of the tube that is a height
+    # field over its frame, so the fill cannot be compared there; it is faired as a steep hole is, the operator
+    # chosen on the band in 3D (measured RMS from the removed surface 1.6e-4 of the diagonal; 1.24e-3 with its fill,
+    # 1.27e-3 with every hole's fill)
+    torus = objects.torus(R=1.0, r=0.35)
+    v, f, removed = _cut(torus, [k * torus.diagonal for k in (0.025, 0.04, 0.055, 0.07)], 32)
+    r = repair(Scan(points=v, faces=f))
+    beyond = [h for h in r.report["holes"] if "reaches past" in (h["reason"] or "")]
+    assert len(beyond) == 1 and beyond[0]["status"] == "filled" and beyond[0]["method"] == "stitch (3D fairing)"
+    assert beyond[0]["reason"].startswith("3D fairing (the Laplace-Beltrami operator): a band of the ring reaches "
+                                          "past the surface around the hole that is a height field over its frame")
+    cv = beyond[0]["params"]["fairing_cv"]
+    assert cv["fill"] is None and 0 < cv["fairing"] == cv["fairing_laplace_beltrami"] < cv["fairing_means"]
+    rms = float(np.sqrt(np.mean(_truth_distance(r.scan.points, r.scan.faces, removed) ** 2))) / torus.diagonal
+    assert rms < 4e-4 and len(boundary_edges(r.scan.faces)) == 0 and edge_manifold(r.scan.faces)
+
+
 def test_the_sample_bunny_is_repaired_by_default():
     from pathlib import Path
 
