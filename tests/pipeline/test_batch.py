@@ -137,7 +137,7 @@ def test_mirror_bad_scan_summary_manifest(tmp_path, scheduler):
 
 def test_fail_fast(tmp_path, scheduler):
     src, out = tmp_path / "in", tmp_path / "out"
-    write_bad(src / "a_bad.ply")
+    write_bad(src / "a_bad.ply").open("a").write("x" * 1_000_000)  # the largest file: it starts first
     for i in range(4):
         write_scan(src / f"s{i}.ply", i)
     res = cli("batch", src, "-o", out, "--fail-fast", scheduler=scheduler)
@@ -147,6 +147,16 @@ def test_fail_fast(tmp_path, scheduler):
     assert failed == 1 and skipped == 0 and repaired <= 1  # at most the one that ran beside the bad scan
     entries = batch.read_manifest(out / "manifest.jsonl")
     assert entries[0]["input"] == "a_bad.ply" and len(entries) == 1 + repaired
+
+
+def test_the_largest_scans_start_first(tmp_path, scheduler):
+    # one worker: the manifest's order is the start order, largest file first, equal sizes in path order
+    src, out = tmp_path / "in", tmp_path / "out"
+    for name, n in (("a.ply", 40), ("b.ply", 80), ("c.ply", 60), ("d.ply", 60)):
+        write_scan(src / name, 0, n=n)
+    res = cli("batch", src, "-o", out, "--workers", "1", "-c", FAST, scheduler="local")
+    assert res.exit_code == 0, res.stderr
+    assert [e["input"] for e in batch.read_manifest(out / "manifest.jsonl")] == ["b.ply", "c.ply", "d.ply", "a.ply"]
 
 
 def test_resume_refuse_and_rerun_on_change(tmp_path, scheduler):
