@@ -87,7 +87,7 @@ class RBFSurface:
     smoothing : (float, float, float)
     volume_target : float or None
     hole_volume : float
-        ``int_H sigma`` by the accurate rule.
+        ``int_H sigma`` by the accurate rule (NaN where it was not measured).
     domain : (x0, x1, y0, y1)
     kernel : str
     solver : str
@@ -371,7 +371,8 @@ def _solve_fit(basis, frame, PtP, Ptz, G1, G2, w, lam, volume, *, z_offset=0.0, 
         A = A + l0 * np.outer(w, w)
         b = b + l0 * volume * w
     beta, solver, cond = _solve_spd(A, b)
-    return RBFSurface(basis, frame, beta, z_offset=z_offset, hole_volume=float(w @ beta), smoothing=tuple(lam),
+    hole_volume = float("nan") if w is None else float(w @ beta)  # (not measured)
+    return RBFSurface(basis, frame, beta, z_offset=z_offset, hole_volume=hole_volume, smoothing=tuple(lam),
                       volume_target=volume, solver=solver, condition=cond, volume_weights=w, **attrs)
 
 
@@ -485,7 +486,7 @@ _MU0_GIVEN = 100.0  # volume weight for a prescribed target
 
 
 def fill_hole_rbf(ring_xy, ring_z, region, *, centers="auto", tau="auto", smoothing="auto", volume=None,
-                  seed=0):
+                  seed=0, measure_volume=True):
     """Fill one pipeline hole from the ring of scan points around it.
 
     Works in normalised coordinates (``xi = (x - x0) / L``, heights minus their median) and returns a surface
@@ -521,6 +522,10 @@ def fill_hole_rbf(ring_xy, ring_z, region, *, centers="auto", tau="auto", smooth
         not an accuracy improvement.
     seed : int
         Seed of the cross-validation folds (5 random folds of the ring points; 60 points at least).
+    measure_volume : bool
+        Integrate the surface over the hole (``surface.hole_volume``, ``info["achieved"]["volume"]``). Without a
+        volume target it is a report figure: False leaves it NaN and skips the hole's moments (fill.auto's
+        held-out problems read the surface alone; the surface is the same).
 
     Returns
     -------
@@ -677,7 +682,7 @@ def fill_hole_rbf(ring_xy, ring_z, region, *, centers="auto", tau="auto", smooth
     basis, G1, G2, _ = prepared(tn, moments=False)
     PtP, Ptz = _assemble_data(basis, frame, ring_xy, ring_z - zc)
     _check_unisolvent(PtP, M)
-    w = prepared(tn, moments=True)[3]
+    w = prepared(tn, moments=measure_volume or V is not None)[3]
     Vs = None if V is None else V - zc * area
     surf = _solve_fit(basis, frame, PtP, Ptz, G1, G2, w, lam_final, Vs, z_offset=zc, centers=cen, tau=tn / L,
                       domain=dom, kernel="reduced")
@@ -686,7 +691,8 @@ def fill_hole_rbf(ring_xy, ring_z, region, *, centers="auto", tau="auto", smooth
 
     # sanity: finite and not exploding inside the hole
     vals = surf(qp)
-    if not (np.all(np.isfinite(vals)) and np.all(np.isfinite(surf.coefficients)) and np.isfinite(surf.hole_volume)):
+    if not (np.all(np.isfinite(vals)) and np.all(np.isfinite(surf.coefficients))
+            and (w is None or np.isfinite(surf.hole_volume))):
         raise RuntimeError("fill_hole_rbf: non-finite surface")
     span = float(np.ptp(ring_z))
     lo, hi = float(ring_z.min()), float(ring_z.max())

@@ -43,7 +43,11 @@ class FillRBFTension(FillStage):
         Option("seed", 0, "seed of the cross-validation folds", lambda v, *, name: integer(v, name=name, min=0)),
     )
 
-    def fill(self, scan, field, hole):
+    def fill_surface(self, scan, field, hole):
+        # without the achieved volume over the hole, a report figure when there is no volume target
+        return self._fit(scan, field, hole, measure_volume=False)[0]
+
+    def _fit(self, scan, field, hole, *, measure_volume=True):
         ring = ring_points(scan, field, hole)
         region = hole_region(field, hole)
         plane = rim_plane(ring)
@@ -54,7 +58,11 @@ class FillRBFTension(FillStage):
         target = None if volume in (None, "auto") else volume + under_plane
         surface, info = fill_hole_rbf(ring[:, :2], ring[:, 2], region, centers=self["centers"], tau=self["tau"],
                                       smoothing=self["smoothing"], volume="auto" if volume == "auto" else target,
-                                      seed=self["seed"])
+                                      seed=self["seed"], measure_volume=measure_volume)
+        return surface, info, under_plane
+
+    def fill(self, scan, field, hole):
+        surface, info, under_plane = self._fit(scan, field, hole)
         v_target = info["target"].get("volume")
         params = {**{k: v for k, v in self.values.items()}, **info["params"]}
         skipped = (info.get("cv") or {}).get("skipped")

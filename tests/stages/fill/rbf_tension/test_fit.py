@@ -348,6 +348,21 @@ def dome_fills():
     return xy, z, reg, fill_hole_rbf(xy, z, reg, volume=None), fill_hole_rbf(xy, z, reg, volume="auto")
 
 
+def test_fill_hole_rbf_without_measuring_the_volume_gives_the_same_surface():
+    # the achieved volume is a report figure without a target: skipping the hole's moments leaves the surface
+    xy, z, reg = make_ring_case(smooth)
+    surf, info = fill_hole_rbf(xy, z, reg)
+    bare, bare_info = fill_hole_rbf(xy, z, reg, measure_volume=False)
+    q = reg.quadrature()[0]
+    np.testing.assert_array_equal(bare(q), surf(q))
+    assert math.isnan(bare.hole_volume) and math.isnan(bare_info["achieved"]["volume"])
+    assert np.isfinite(surf.hole_volume)
+    # with a target the moments enter the fit, and it is measured whatever the flag
+    target = 1.1 * surf.hole_volume
+    kept, _ = fill_hole_rbf(xy, z, reg, volume=target, measure_volume=False)
+    assert kept.hole_volume == pytest.approx(target, rel=1e-3)
+
+
 def test_fill_hole_rbf_dome_auto_volume_vs_none(dome_fills):
     """The ring only sees the dome's tails. Each fill beats the crude ones; volume="auto" meets its target."""
     xy, z, reg, (s_none, i_none), (s_auto, i_auto) = dome_fills
