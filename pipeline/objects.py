@@ -338,22 +338,24 @@ def choose_fairing(site: Site, patch, fill, *, points=None, welded_faces=None) -
     stage = STAGES[name](**opts)
     fair_errors = {False: [], True: []}  # per fairing operator (Laplace-Beltrami or not): its errors
     for j, (ph, idx, masked, label) in enumerate(problems):
-        if (label == BAND_LABEL and points is not None and usable_problem(problems[j])
-                and _problem_loop(site, idx, loc, ph.centroid)[0] is None):
-            return _faired_beyond_the_height_field(site, what, points, welded_faces)
         if not usable_problem(problems[j]):
             fill_errors[j] = None
             for errs in fair_errors.values():
                 errs.append(None)
             continue
+        loop, kept = _problem_loop(site, idx, loc, ph.centroid)
+        if loop is None and label == BAND_LABEL and points is not None:
+            return _faired_beyond_the_height_field(site, what, points, welded_faces)
+        if loop is None:
+            return site
         try:
-            fill_errors[j] = _shipped_fill_error(site, idx, loc, ph.centroid, stage.fill_surface(site.scan, masked, ph))
+            fill_errors[j] = _shipped_fill_error(site, idx, loc, loop, stage.fill_surface(site.scan, masked, ph))
         except Exception:  # the fill cannot re-fill this problem: nothing to compare with
             return site
         if fill_errors[j] is None:
             return site
         for lb, errs in fair_errors.items():
-            errs.append(_fairing_error(site, idx, loc, ph.centroid, laplace_beltrami=lb))
+            errs.append(_fairing_error(site, idx, loc, loop, kept, laplace_beltrami=lb))
     fill_score = score(fill_errors, problems)
     scores = {lb: score(errs, problems) if all(e is not None for e, p in zip(errs, problems) if usable_problem(p))
               else float("inf") for lb, errs in fair_errors.items()}
@@ -428,25 +430,17 @@ def _problem_loop(site: Site, idx, loc, centroid):
     return (None if best is None else best[1]), kept
 
 
-def _shipped_fill_error(site: Site, idx, loc, centroid, surface):
-    """A fill's error on a problem as the stitch would join it (the error fairing's patch is read with): sites at
-    the loop's edge length inside the problem's loop, heights from ``surface``, triangulated with the loop's own
-    vertices and edges kept, read at the held-out vertices; None where it cannot be."""
-    from matplotlib.path import Path as PolyPath
-
+def _shipped_fill_error(site: Site, idx, loc, loop, surface):
+    """A fill's error on a problem (held-out vertices ``idx``, its ``loop`` from :func:`_problem_loop`) as the stitch
+    would join it, the error fairing's patch is read with: the stitch's sites inside the loop
+    (:func:`stages.stitch.rim_sites`), heights from ``surface``, triangulated with the loop's own vertices and edges
+    kept, read at the held-out vertices; None where it cannot be."""
     from stages.fill.auto import held_out_error
     from stages.fill.fair import heights_on_triangles
-    from stages.stitch import _jittered_sites, _segment_distance, close_loop, loop_edge_length
+    from stages.stitch import close_loop, loop_edge_length, rim_sites
 
-    loop, _ = _problem_loop(site, idx, loc, centroid)
-    if loop is None:
-        return None
     rim_xy = loc[loop, :2]
-    edge = loop_edge_length(site.scan.points[loop])
-    xy = _jittered_sites(rim_xy.min(axis=0), rim_xy.max(axis=0), edge, seed=0)
-    keep = PolyPath(rim_xy).contains_points(xy)
-    keep[keep] = _segment_distance(xy[keep], rim_xy, np.roll(rim_xy, -1, axis=0)) > 0.4 * edge
-    xy = xy[keep]
+    xy = rim_sites(rim_xy, loop_edge_length(site.scan.points[loop]), seed=0)
     try:
         tri = close_loop(rim_xy, xy)
     except ValueError:
@@ -458,18 +452,15 @@ def _shipped_fill_error(site: Site, idx, loc, centroid, surface):
     return held_out_error(site.field, idx[ok], z[ok] - loc[idx[ok], 2])[0]
 
 
-def _fairing_error(site: Site, idx, loc, centroid, *, laplace_beltrami):
+def _fairing_error(site: Site, idx, loc, loop, kept, *, laplace_beltrami):
     """3D fairing's error on a problem of :func:`choose_fairing` (held-out vertices ``idx`` of the site's mesh,
-    ``loc`` its vertices in the frame, the problem's hole ``centroid`` there), or None where it cannot be
-    measured."""
+    ``loc`` its vertices in the frame, the problem's ``loop`` and ``kept`` faces from :func:`_problem_loop`), or None
+    where it cannot be measured."""
     from stages.fill.auto import held_out_error
     from stages.fill.fair import fair_loop, heights_on_triangles
     from stages.stitch import loop_edge_length
 
     pts = site.scan.points
-    loop, kept = _problem_loop(site, idx, loc, centroid)
-    if loop is None:
-        return None
     try:
         inner, tri = fair_loop(pts, faces_near(kept, loop, rings=2), loop, edge=loop_edge_length(pts[loop]),
                                laplace_beltrami=laplace_beltrami)

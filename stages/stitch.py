@@ -224,6 +224,17 @@ def _jittered_sites(lo, hi, spacing, *, seed):
     return pts + rng.uniform(-0.35, 0.35, pts.shape) * spacing
 
 
+def rim_sites(rim_xy, edge, *, seed):
+    """A patch's new sites inside a rim polygon (M, 2): jittered-grid sites at the rim's edge length, those inside
+    it and more than 0.4 edges from it, shape (K, 2) (object scans: what :func:`close_loop` joins to the rim)."""
+    from matplotlib.path import Path as PolyPath
+
+    xy = _jittered_sites(rim_xy.min(axis=0), rim_xy.max(axis=0), edge, seed=seed)
+    keep = PolyPath(rim_xy).contains_points(xy)
+    keep[keep] = _segment_distance(xy[keep], rim_xy, np.roll(rim_xy, -1, axis=0)) > 0.4 * edge
+    return xy[keep]
+
+
 def hole_samples(region, spacing, *, seed):
     """Jittered-grid sites at ``spacing`` inside a CellRegion, shape (K, 2)."""
     x0, x1, y0, y1 = region.bounds
@@ -686,14 +697,9 @@ def _stitch_sites(stitch, scan: Scan, sites, patches) -> Stitched:
         g = np.zeros((0, 2))
         note = None
         if site.hole is not None:
-            from matplotlib.path import Path as PolyPath
-
             # the whole inside of the rim, not only the empty cells: triangles from the rim to the first new
             # points then span one edge, not up to a cell and a half, and follow the patch
-            xy = _jittered_sites(rim_xy.min(axis=0), rim_xy.max(axis=0), edge, seed=stitch["seed"] + site.id)
-            keep = PolyPath(rim_xy).contains_points(xy)
-            keep[keep] = _segment_distance(xy[keep], rim_xy, np.roll(rim_xy, -1, axis=0)) > 0.4 * edge
-            xy = xy[keep]
+            xy = rim_sites(rim_xy, edge, seed=stitch["seed"] + site.id)
             z = np.asarray(patch.surface(xy), dtype=float)
             g = np.asarray(patch.surface.gradient(xy), dtype=float).reshape(len(xy), 2)
             ok = np.isfinite(z) & np.isfinite(g).all(axis=1)

@@ -154,17 +154,24 @@ EVEN_DENSITY = 1.25
 EVEN_TILE = 8
 
 
-def _density_evenness(field: HeightField):
-    """Whether a grid-like cloud's density is even: (True, None); (False, why) where the points per known cell of
-    its tiles spread too far; (None, why) where there are too few tiles to judge them by."""
+def _tile_densities(field: HeightField, *, least_known):
+    """The points a known cell of each tile of :data:`EVEN_TILE` x :data:`EVEN_TILE` cells that has at least the
+    share ``least_known`` of its cells known, shape (T,)."""
     n = field.count
     ty, tx = n.shape[0] // EVEN_TILE, n.shape[1] // EVEN_TILE
     tiles = n[:ty * EVEN_TILE, :tx * EVEN_TILE].reshape(ty, EVEN_TILE, tx, EVEN_TILE)
     points, known = tiles.sum(axis=(1, 3)), (tiles > 0).sum(axis=(1, 3))
-    judged = known >= 0.75 * EVEN_TILE ** 2
-    if judged.sum() < 4:
+    judged = known >= least_known * EVEN_TILE ** 2
+    return points[judged] / known[judged]
+
+
+def _density_evenness(field: HeightField):
+    """Whether a grid-like cloud's density is even: (True, None); (False, why) where the points per known cell of
+    its tiles spread too far; (None, why) where there are too few tiles to judge them by."""
+    density = _tile_densities(field, least_known=0.75)
+    if len(density) < 4:
         return None, f"fewer than 4 tiles of {EVEN_TILE} x {EVEN_TILE} known cells to judge the density by"
-    lo, mid, hi = np.percentile(points[judged] / known[judged], [1, 50, 99])
+    lo, mid, hi = np.percentile(density, [1, 50, 99])
     if not (hi <= EVEN_DENSITY * mid and lo >= mid / EVEN_DENSITY):
         return False, (f"the density is uneven (tiles of {EVEN_TILE} x {EVEN_TILE} cells from "
                        f"{lo / mid:.2f} to {hi / mid:.2f} x the median's points a cell)")
@@ -183,14 +190,10 @@ DENSITY_STEP = 0.4
 def _density_step(field: HeightField):
     """The sparsest tiles' points a known cell, as a share of the median tile's (see :data:`DENSITY_STEP`), or None
     when fewer than 4 tiles are at least half known."""
-    n = field.count
-    ty, tx = n.shape[0] // EVEN_TILE, n.shape[1] // EVEN_TILE
-    tiles = n[:ty * EVEN_TILE, :tx * EVEN_TILE].reshape(ty, EVEN_TILE, tx, EVEN_TILE)
-    points, known = tiles.sum(axis=(1, 3)), (tiles > 0).sum(axis=(1, 3))
-    judged = known >= EVEN_TILE ** 2 / 2
-    if judged.sum() < 4:
+    density = _tile_densities(field, least_known=0.5)
+    if len(density) < 4:
         return None
-    lo, mid = np.percentile(points[judged] / known[judged], [1, 50])
+    lo, mid = np.percentile(density, [1, 50])
     return float(lo / mid)
 
 

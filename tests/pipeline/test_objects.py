@@ -118,7 +118,7 @@ def test_the_fill_is_scored_by_the_triangles_it_is_joined_with():
     # the exact sphere as the fill's surface: nothing to hold against it as a surface, but joined as triangles at
     # the rim's edge length it errs by about their chord error (edge^2 / 8R; measured 1.8-2.0x with the jittered
     # sites), as fairing's patch is read
-    from pipeline.objects import _shipped_fill_error
+    from pipeline.objects import _problem_loop, _shipped_fill_error
     from stages.fill.auto import cross_validation_problems, held_out_error
     from stages.stitch import loop_edge_length
 
@@ -137,7 +137,8 @@ def test_the_fill_is_scored_by_the_triangles_it_is_joined_with():
         assert label == "band of the ring"
         assert held_out_error(site.field, idx, sphere(loc[idx, :2]) - loc[idx, 2])[0] < 1e-12
         chord = loop_edge_length(v[site.rim]) ** 2 / 8.0
-        assert 1.0 * chord < _shipped_fill_error(site, idx, loc, ph.centroid, sphere) < 3.0 * chord
+        loop, _ = _problem_loop(site, idx, loc, ph.centroid)
+        assert 1.0 * chord < _shipped_fill_error(site, idx, loc, loop, sphere) < 3.0 * chord
 
 
 def test_a_sphere_s_holes_are_faired_where_the_fill_s_triangles_err_more():
