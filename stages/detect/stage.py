@@ -310,14 +310,15 @@ class Detect(Stage):
         if field.covered is None:  # the projection's local coordinates when it kept them (the same values)
             local_xy = field.points_xy(scan.points)
         gaps = self["gaps"]
-        lattice, step = False, None
+        lattice, stepped = False, False
         if gaps == "auto" and local_xy is not None:
             # chance gaps of a cell or more are rare on grid-like sampling, and the cell rule keeps each hole's
             # empty cells whole there; random and scanline sampling leave them everywhere
             lattice = len(local_xy) >= 3 and grid_like(local_xy)
             gaps = "cells" if len(local_xy) < 3 or lattice else "sampling"
             step = None if not lattice or field.gridded else _density_step(field)
-            if step is not None and step < DENSITY_STEP:
+            stepped = step is not None and step < DENSITY_STEP
+            if stepped:
                 # a density step: the cells of the denser part's spacing are chance gaps of the sparser part; the
                 # sampling rule judges each place by its own spacing
                 lattice, gaps = False, "sampling"
@@ -328,7 +329,7 @@ class Detect(Stage):
                     false_rate=self["false_rate"], min_spacings=self["min_spacings"])
             except ValueError as err:
                 raise self.error(f"{scan.label}: {err}") from None
-            if step is not None and step < DENSITY_STEP:
+            if stepped:
                 detection["auto"] = (f"grid-like sampling with a density step (tiles of {EVEN_TILE} x {EVEN_TILE} "
                                      f"cells down to {step:.2f} x the median's points a known cell, below "
                                      f"{DENSITY_STEP:g}): the sampling rule")

@@ -52,7 +52,7 @@ from scipy import ndimage, sparse
 from scipy.sparse.csgraph import connected_components
 
 from stages.base import Option
-from stages.validate import OptionError, choice, integer, number
+from stages.validate import auto_or, boolean, choice, integer, number
 
 from .biharmonic import GridSurface
 from .contract import FillStage
@@ -649,12 +649,6 @@ def robust_centre_heights(points, cell, shape, *, origin, cell_size, cells):
     return coef[:, 0], coef[:, 1:]
 
 
-def _segment(value, *, name):
-    if value == "auto" or isinstance(value, bool):
-        return value
-    raise OptionError(f"option '{name}' must be \"auto\", true or false, got {value!r}")
-
-
 class FillPlateau(FillStage):
     name = "fill.plateau"
     help = ("Edge-preserving fill for piecewise-flat data (disparity maps, range images): Huber-TGV inpainting, "
@@ -673,7 +667,7 @@ class FillPlateau(FillStage):
                lambda v, *, name: integer(v, name=name, min=1, max=1000)),
         Option("segment", "auto", "split the ring at depth edges and continue them across the hole: true, false "
                "(one fill from every known cell) or auto (true, but false on an object scan's neighbourhood of a "
-               "hole, one sheet of surface without depth edges)", _segment),
+               "hole, one sheet of surface without depth edges)", auto_or(boolean)),
         Option("step", 8.0, "depth-edge threshold: a step between neighbouring cells that their slopes leave "
                "unexplained by more than this many robust standard deviations",
                lambda v, *, name: number(v, name=name, min=0, min_exclusive=True)),

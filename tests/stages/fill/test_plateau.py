@@ -106,7 +106,7 @@ def test_one_sheet_is_not_split(terraced):
     assert FillPlateau().fill(terraced.scan, terraced.field, hole).extra["pieces"] == 3
     with pytest.raises(StageError) as err:
         FillPlateau(segment="yes")
-    assert str(err.value) == "fill.plateau: option 'segment' must be \"auto\", true or false, got 'yes'"
+    assert str(err.value) == "fill.plateau: option 'segment' must be true or false, got 'yes' (or \"auto\")"
 
 
 def _centre(points, cy=1, cx=1):
