@@ -15,7 +15,9 @@ copy over a depth edge of a disparity map, say, and chose a smooth fill 3.3-3.8x
 the other problems preferred); if it raises there, the next best
 does (status ``fallback``, the failure in ``reason``).  Candidates run cheapest first, and one stops once it is
 behind the best finished candidate, on the problems both ran, by more than ``CV_STOP_FACTOR`` for every problem it
-has still to run (issue 15; ``benchmarks/README.md``, "fill.auto's cost").  Holes of at most
+has still to run; a candidate that refines another's method (``_REFINES``: rbf_volume_auto rbf's, powell_sabin
+biharmonic's) does not run where that one's band error is more than ``CV_STOP_FACTOR`` x the best so far (issue 15;
+``benchmarks/README.md``, "fill.auto's cost").  Holes of at most
 ``tiny_cells`` cells take ``fill.biharmonic`` without any cross-validation (every method agrees on them; the
 choice costs more than it gains).
 
@@ -28,7 +30,8 @@ them); a blend of C¹ patches that each match the ring is C¹ and matches it too
 The report carries the choice: ``params = {"method"`` (a stage name or ``"blend"``), ``"candidate"`` (the best, or
 the heaviest in a blend), ``"weights", "method_params", "cv_rmse"`` (per candidate; None for one that failed or
 stopped), ``"cv_stopped"`` (per stopped candidate: problems run, of how many, its geometric mean so far, the
-candidate it fell behind and by what factor on those problems),
+candidate it fell behind and by what factor on those problems; for one not run, 0 problems, None, the best on the
+band, the factor its base method was behind there and that method under ``"refines"``),
 ``"cv_rmse_blend", "problems", "reason"}`` and ``extra["auto_cv"]`` with the per-problem errors (None where not
 run).
 """
@@ -364,10 +367,17 @@ _CV_COST = {"biharmonic": 0, "plateau": 1, "rbf": 2, "kriging": 3, "rbf_volume_a
 
 #: a candidate stops once it is behind the best finished one, on the problems both have run, by more than this factor
 #: for each problem it has still to run (geometric means): to win it would have to beat that candidate by more than
-#: this factor on every remaining problem. Simulated on full cross-validations (every candidate on every problem) of
-#: the 79 holes of the sample scans and the fidelity suite (the band first): factors 1.25 to 4 keep every choice,
-#: 1.15 changes one (a disparity hole to a fill whose score is 26 % worse); 1.5 runs 894 of the 1 332 fills, 2 ran 952
-CV_STOP_FACTOR = 1.5
+#: this factor on every remaining problem. Simulated on full cross-validations (every candidate on every problem,
+#: each fill's CPU seconds) of the 79 holes of the sample scans and the fidelity suite: factors 1.25 to 4 keep every
+#: choice, 1.1 changes one (a disparity hole to a fill whose score is 26 % worse); the fills' seconds plus the chosen
+#: one's fill: 80.4 s at 4, 69.7 s at 1.5, 67.2 s at 1.25 (benchmarks/README.md, "fill.auto's cost")
+CV_STOP_FACTOR = 1.25
+
+#: a candidate that is another's method with something added runs only where that one, on the band (which every
+#: candidate runs first), is within ``CV_STOP_FACTOR`` of the best band error so far: rbf_volume_auto is rbf with a
+#: volume prior, powell_sabin a bending-energy fill as biharmonic is. Simulated as above: every choice kept (gates of
+#: 1.1 to 2 alike), the 79 holes' fills 67.2 -> 55.5 s, within issue 15's budget 40 -> 54 of 79
+_REFINES = {"rbf_volume_auto": "rbf", "powell_sabin": "biharmonic"}
 _TINY = 1e-300  # an exact refit (error 0) as a finite log
 
 #: the band problem's weight in a score, per copy of the hole: the band is the hole's own surroundings, where a
@@ -508,8 +518,19 @@ class FillAuto(FillStage):
     def _run_candidates(self, stages, usable, weights, problems, measure, errors, resid, stopped, stop):
         """The loop of :meth:`_cross_validate`: fills ``errors``, ``resid`` and ``stopped`` in place."""
         bound, best = float("inf"), None  # the lowest whole sum of log errors of a finished candidate
+        band = next((j for j in usable if problems[j][-1] == BAND_LABEL), None)
         for key in sorted(stages, key=lambda k: _CV_COST.get(k, len(_CV_COST))):
             stage, total, behind = stages[key], 0.0, 0.0
+            base = _REFINES.get(key)
+            if stop and not self["blend"] and band is not None and best is not None and base in stages:
+                ran_band = {k: errors[k][band] for k in stages if errors[k][band] is not None}
+                lead = min(ran_band, key=ran_band.get) if ran_band else None
+                if lead is not None and base in ran_band and \
+                        ran_band[base] > CV_STOP_FACTOR * max(ran_band[lead], _TINY):
+                    stopped[key] = {"problems": 0, "of": len(usable), "cv_rmse_so_far": None, "best": lead,
+                                    "behind_by": float(ran_band[base] / max(ran_band[lead], _TINY)),
+                                    "refines": base}
+                    continue
             # the band first (most of the score: a rival far behind there stops before its copies; simulated on the
             # 25 fidelity holes' full cross-validations at a stop factor of 2, 295 of 438 fills against 361 copies
             # first, the same choices), then where the best so far errs most for the cost (cells squared: a

@@ -34,6 +34,7 @@ import inspect
 
 import numpy as np
 import scipy.linalg
+from scipy.linalg import lapack as _lapack
 
 from .kernel import (_CHUNK_ELEMS, _KERNELS, _Basis, _blas_set_local_threads, _chunks, _Frame, _gram, _phi,
                      uniform_centers)
@@ -45,16 +46,37 @@ _BLOCK_ROWS = 8192  # rows per P^T P update
 
 
 # -------------------------------------------------------------------------------------------------- solver
-def _solve_spd(A, b):
-    """Jacobi-scaled Cholesky, falling back to an eigenvalue pseudo-inverse. Returns (x, solver, cond)."""
+_COND_MAX = 1e15  # a Jacobi-scaled system with a larger 2-norm condition number is solved by the pseudo-inverse
+_CERTAIN = 1e-3  # below this share of the limit, computed eigenvalues (errors ~ n eps lambda_max) stay below it
+
+
+def _solve_spd(A, b, *, condition=True):
+    """Jacobi-scaled Cholesky, falling back to an eigenvalue pseudo-inverse where the scaled system's condition
+    number reaches ``_COND_MAX``. Returns (x, solver, cond).
+
+    ``condition=False`` (the cross-validation's many small solves) gives the same x to the bit without the
+    eigenvalues where the Cholesky factor L bounds the condition number far below the limit:
+    ``lambda_max <= ||A||_1`` and ``1 / lambda_min <= trace(A^-1) = ||L^-1||_F^2`` (within a factor n^1.5 of the
+    true number), under ``_CERTAIN`` x the limit, where rounding cannot carry the eigenvalues' ratio to it; the
+    other systems take the eigenvalues. cond is then None."""
     d = np.sqrt(np.abs(np.diag(A)))
     d[d == 0] = 1.0
     As = A / d[:, None] / d[None, :]
     bs = b / d
+    if not condition and np.all(np.isfinite(As)):
+        c, info = _lapack.dpotrf(As, lower=1, clean=1)  # scipy.linalg.cho_factor's factor, its upper part zero
+        if info == 0:
+            linv, info = _lapack.dtrtri(c, lower=1)
+            lf = linv.ravel()
+            bound = np.abs(As).sum(axis=0).max() * float(lf @ lf) if info == 0 else np.inf
+            if bound < _CERTAIN * _COND_MAX:
+                y, info = _lapack.dpotrs(c, bs, lower=1)  # as scipy.linalg.cho_solve
+                if info == 0 and np.all(np.isfinite(y)):
+                    return y / d, "cholesky", None
     ev = np.linalg.eigvalsh(As)
     cond = float(ev[-1] / ev[0]) if ev[0] > 0 else float("inf")
     try:
-        if not cond < 1e15:
+        if not cond < _COND_MAX:
             raise np.linalg.LinAlgError("numerically singular")
         cf = scipy.linalg.cho_factor(As, lower=True, check_finite=True)
         y = scipy.linalg.cho_solve(cf, bs)
@@ -665,7 +687,7 @@ def fill_hole_rbf(ring_xy, ring_z, region, *, centers="auto", tau="auto", smooth
                         l0 = mtr * mu0 / area**2
                         A = A + l0 * np.outer(w, w)
                         b = b + l0 * Vn * w
-                    beta, _, _ = _solve_spd(A, b)
+                    beta, _, _ = _solve_spd(A, b, condition=False)
                     if explicit:
                         sq += float(np.sum((test[0] @ beta - test[1]) ** 2))
                     else:

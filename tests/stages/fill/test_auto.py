@@ -237,21 +237,23 @@ def found_semisphere():
                    resolve_pipeline(None, settings={"project.frame": "z"}))
 
 
-# (fixture, candidates, the choice, whether powell_sabin (the expensive candidate) stops early): measured
-# cross-validation scores: ridge biharmonic 0.0074, rbf 0.0024, powell_sabin 0.0038 (1.8x rbf's error on the band,
-# which it runs first); semisphere biharmonic 0.0023, powell_sabin 0.0058 (2.2x on the band)
+# (fixture, candidates, the choice, how powell_sabin (the expensive candidate) is left out: None, "stopped" or
+# "not run"): measured cross-validation scores: ridge biharmonic 0.0074, rbf 0.0024, powell_sabin 0.0038; on the band,
+# which every candidate runs first, biharmonic 0.0081 against rbf's 0.0019 (4.4x), so powell_sabin, biharmonic's
+# refinement, does not run; semisphere biharmonic 0.0023, powell_sabin 0.0058 (2.2x on the band): stopped there
 SCREEN_CASES = [
-    ("found_ridge", ["biharmonic", "powell_sabin"], "powell_sabin", False),
-    ("found_ridge", ["biharmonic", "rbf", "powell_sabin"], "rbf", True),
-    ("found_semisphere", ["biharmonic", "powell_sabin"], "biharmonic", True),
+    ("found_ridge", ["biharmonic", "powell_sabin"], "powell_sabin", None),
+    ("found_ridge", ["biharmonic", "rbf", "powell_sabin"], "rbf", "not run"),
+    ("found_semisphere", ["biharmonic", "powell_sabin"], "biharmonic", "stopped"),
 ]
 
 
-@pytest.mark.parametrize("case, candidates, choice, stops", SCREEN_CASES)
-def test_screening_keeps_the_choice_and_skips_what_cannot_win(request, case, candidates, choice, stops):
-    """The cross-validation stops a candidate once it is too far behind a finished one to catch up:
-    the choice is the exhaustive one (every candidate on every problem), the expensive candidate runs all its
-    problems where it wins and fewer where it cannot."""
+@pytest.mark.parametrize("case, candidates, choice, left_out", SCREEN_CASES)
+def test_screening_keeps_the_choice_and_skips_what_cannot_win(request, case, candidates, choice, left_out):
+    """The cross-validation stops a candidate once it is too far behind a finished one to catch up, and does not
+    run a refinement of a method that is too far behind on the band: the choice is the exhaustive one (every
+    candidate on every problem), the expensive candidate runs all its problems where it wins and fewer where it
+    cannot."""
     from stages.fill.auto import _problems
 
     found = request.getfixturevalue(case)
@@ -266,12 +268,19 @@ def test_screening_keeps_the_choice_and_skips_what_cannot_win(request, case, can
     assert p["candidate"] == choice == min(full, key=full.get)
     assert p["cv_rmse"][choice] == full[choice]  # the winner's score is its whole score
     ran = [e for e in patch.extra["auto_cv"]["powell_sabin"] if e is not None]  # problems it was filled on
-    if stops:
+    if left_out:
         st = p["cv_stopped"]["powell_sabin"]
         assert p["cv_rmse"]["powell_sabin"] is None and st["problems"] == len(ran) < st["of"] == len(problems)
-        # too far behind the winner on the problems it ran to catch up, and indeed behind it in the end
+        # too far behind the winner (itself, or biharmonic on the band) to catch up, and indeed behind it in the end
         assert st["best"] == choice and st["behind_by"] > CV_STOP_FACTOR ** 0.5
         assert full[choice] < full["powell_sabin"]
+        if left_out == "not run":
+            assert ran == [] and st["refines"] == "biharmonic" and st["cv_rmse_so_far"] is None
+            band = patch.extra["auto_cv"]
+            assert st["behind_by"] == pytest.approx(band["biharmonic"][-1] / band["rbf"][-1], rel=1e-12)
+            assert st["behind_by"] > CV_STOP_FACTOR
+        else:
+            assert len(ran) == 1 and "refines" not in st
     else:
         assert "powell_sabin" not in p.get("cv_stopped", {}) and len(ran) == len(problems)
         assert p["cv_rmse"]["powell_sabin"] == full["powell_sabin"]

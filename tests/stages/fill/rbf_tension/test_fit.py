@@ -242,6 +242,34 @@ def test_chunked_threaded_assembly_matches_dense(monkeypatch):
     assert np.allclose(Ptz, P.T @ z, rtol=1e-12, atol=1e-12)
 
 
+def test_cross_validation_solve_skips_the_eigenvalues_and_gives_the_same_bits():
+    """``_solve_spd(condition=False)`` (the parameter search's solves) clears the condition number from the
+    Cholesky factor where it can; its solution and solver are those of the eigenvalue check, bit for bit, on
+    well- and ill-conditioned, singular and indefinite systems."""
+    rng = np.random.default_rng(1)
+    fast, pinv = 0, 0
+    for trial in range(400):
+        n = int(rng.integers(5, 80))
+        X = rng.normal(size=(int(rng.integers(2, 3 * n)), n)) * rng.uniform(0.1, 10, n)
+        G = rng.normal(size=(n, n))
+        A = X.T @ X + 10.0 ** rng.uniform(-16, 2) * (G @ G.T)
+        if trial % 7 == 0:
+            A[:, 0] = A[0, :] = 0.0  # singular
+        if trial % 11 == 0:
+            A[1, 1] = -A[1, 1]  # indefinite
+        b = rng.normal(size=n)
+        x0, solver0, cond0 = F._solve_spd(A, b)
+        x1, solver1, cond1 = F._solve_spd(A, b, condition=False)
+        assert np.array_equal(x0, x1) and solver1 == solver0
+        if cond1 is None:  # cleared without the eigenvalues: well inside the limit
+            assert solver0 == "cholesky" and cond0 < 2 * F._CERTAIN * F._COND_MAX
+            fast += 1
+        else:
+            assert cond1 == cond0
+        pinv += solver0 == "eigh-pinv"
+    assert 200 < fast < 400 and pinv > 20  # both ways, and the fallback, were taken
+
+
 # ------------------------------------------------------------------------------------------ validation
 @pytest.mark.parametrize("kwargs, match", [
     (dict(xy=np.zeros((10, 3))), r"^xy must have shape \(M, 2\), got \(10, 3\)$"),
