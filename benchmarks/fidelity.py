@@ -681,8 +681,8 @@ def method_table():
                                                            timeout=PS_AREA_TIMEOUT)
         m["fill.powell_sabin area=true"] = scanmend_method("fill.powell_sabin", truth_option="area",
                                                            timeout=PS_AREA_TIMEOUT)
-    # the rough-terrain and plateau-and-edge fills (issue 15), where registered
-    for extra in ("fill.kriging", "fill.plateau"):
+    # the rough-terrain (kriging, inverse-distance) and plateau-and-edge fills (issue 15), where registered
+    for extra in ("fill.kriging", "fill.plateau", "fill.idw"):
         if extra in STAGES:
             m[extra] = scanmend_method(extra)
     m["fill.auto"] = scanmend_method("fill.auto")

@@ -17,7 +17,7 @@ STAGES: dict[str, type[Stage]] = {}
 # ``stages.fill.rbf_tension``), so the tree is the map of the pipeline. Each is imported at start-up: one that fails
 # to import is a bug, not an option.
 _TYPES = ("load", "project", "detect", "fill.biharmonic", "fill.rbf_tension", "fill.powell_sabin", "fill.auto",
-          "fill.plateau", "fill.kriging", "stitch", "export")
+          "fill.plateau", "fill.kriging", "fill.idw", "stitch", "export")
 
 
 def register(cls: type[Stage]) -> type[Stage]:

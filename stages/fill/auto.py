@@ -61,9 +61,13 @@ CANDIDATES = {
     "plateau": ("fill.plateau", {}),
     "rbf": ("fill.rbf_tension", {}),
     "kriging": ("fill.kriging", {}),
+    "idw": ("fill.idw", {}),
     "rbf_volume_auto": ("fill.rbf_tension", {"volume": "auto"}),
     "powell_sabin": ("fill.powell_sabin", {}),
 }
+#: ``candidates = "auto"``: all but idw, which joined the fidelity suite's cross-validations without changing a
+#: choice (stopped once behind on 22 of its 25 holes, beaten on the other 3) and is there for a list that names it
+AUTO_CANDIDATES = tuple(k for k in CANDIDATES if k != "idw")
 
 
 def _candidates(value, *, name):
@@ -363,7 +367,8 @@ def _band(scan, field, hole, rw):
 #: the order candidates are cross-validated in: cheapest first (seconds a problem on the fidelity holes: biharmonic
 #: 0.01, plateau 0.05-0.4, rbf 0.1-0.4, kriging 0.1-0.6, rbf_volume_auto 0.05-0.3, powell_sabin 0.05-2.5), so the
 #: cheap ones set the bound early
-_CV_COST = {"biharmonic": 0, "plateau": 1, "rbf": 2, "kriging": 3, "rbf_volume_auto": 4, "powell_sabin": 5}
+_CV_COST = {"biharmonic": 0, "idw": 0.5, "plateau": 1, "rbf": 2, "kriging": 3, "rbf_volume_auto": 4,
+            "powell_sabin": 5}
 
 #: a candidate stops once it is behind the best finished one, on the problems both have run, by more than this factor
 #: for each problem it has still to run (geometric means): to win it would have to beat that candidate by more than
@@ -413,7 +418,7 @@ class FillAuto(FillStage):
             "the hole's shape); candidates' errors in the report.")
     options = (
         Option("candidates", "auto", "auto (biharmonic, plateau, rbf, kriging, rbf_volume_auto, powell_sabin when "
-               "registered) or a list of those", _candidates),
+               "registered) or a list of those and idw", _candidates),
         Option("folds", 2, "pseudo-holes per hole (copies of its shape where the scan is known)",
                lambda v, *, name: integer(v, name=name, min=1, max=6)),
         Option("blend", False, "fill with the convex blend of candidates that cross-validates best, when it beats "
@@ -424,7 +429,7 @@ class FillAuto(FillStage):
     )
 
     def _stages(self):
-        keys = list(CANDIDATES) if self["candidates"] == "auto" else list(self["candidates"])
+        keys = list(AUTO_CANDIDATES) if self["candidates"] == "auto" else list(self["candidates"])
         out = {}
         for key in keys:
             stage_name, opts = CANDIDATES[key]

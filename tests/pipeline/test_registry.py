@@ -10,13 +10,13 @@ from tests.conftest import REPO
 
 def test_a_stage_type_is_its_module_path():
     assert set(STAGES) == {"load", "project", "detect", "fill.biharmonic", "fill.rbf_tension", "fill.powell_sabin",
-                           "fill.auto", "fill.plateau", "fill.kriging", "stitch", "export"}
+                           "fill.auto", "fill.plateau", "fill.kriging", "fill.idw", "stitch", "export"}
     for name, cls in STAGES.items():
         module = f"stages.{name}"
         assert cls.__module__ == module or cls.__module__.startswith(module + "."), (name, cls.__module__)
         assert getattr(importlib.import_module(module), cls.__name__) is cls
         assert cls.kind == name.split(".")[0] and cls.kind in KINDS
-    assert stages_of_kind("fill") == ["fill.auto", "fill.biharmonic", "fill.kriging", "fill.plateau",
+    assert stages_of_kind("fill") == ["fill.auto", "fill.biharmonic", "fill.idw", "fill.kriging", "fill.plateau",
                                       "fill.powell_sabin", "fill.rbf_tension"]
 
 

@@ -6,7 +6,7 @@ import pytest
 from pipeline.registry import STAGES
 from pipeline.runner import inspect, resolve_pipeline
 from stages.base import StageError
-from stages.fill.auto import CANDIDATES, CV_STOP_FACTOR, BlendSurface, FillAuto, pseudo_hole
+from stages.fill.auto import AUTO_CANDIDATES, CANDIDATES, CV_STOP_FACTOR, BlendSurface, FillAuto, pseudo_hole
 from tests.conftest import make_scan
 
 
@@ -141,7 +141,8 @@ def test_in_pipeline_report(found):
         if hole.cells <= 12:  # the small hole: no cross-validation
             assert p["reason"] == "tiny hole" and p["candidate"] == "biharmonic" and p["cv_rmse"] == {}
         else:  # the big one: the candidate of least CV error (measured: rbf 0.00058, biharmonic 0.0018, ...)
-            assert p["reason"] == "cross-validation" and len(p["cv_rmse"]) == len(CANDIDATES)
+            assert p["reason"] == "cross-validation"
+            assert set(p["cv_rmse"]) == set(AUTO_CANDIDATES) == set(CANDIDATES) - {"idw"}
             scores = {k: v for k, v in p["cv_rmse"].items() if v is not None}
             assert p["candidate"] == min(scores, key=scores.get)
         name, opts = CANDIDATES[p["candidate"]]
@@ -162,11 +163,11 @@ def test_in_pipeline_report(found):
 
 @pytest.mark.parametrize("value, message", [
     ("best", "fill.auto: option 'candidates' must be \"auto\" or a non-empty list of "
-             "['biharmonic', 'kriging', 'plateau', 'powell_sabin', 'rbf', 'rbf_volume_auto'], got 'best'"),
+             "['biharmonic', 'idw', 'kriging', 'plateau', 'powell_sabin', 'rbf', 'rbf_volume_auto'], got 'best'"),
     ([], "fill.auto: option 'candidates' must be \"auto\" or a non-empty list of "
-         "['biharmonic', 'kriging', 'plateau', 'powell_sabin', 'rbf', 'rbf_volume_auto'], got []"),
+         "['biharmonic', 'idw', 'kriging', 'plateau', 'powell_sabin', 'rbf', 'rbf_volume_auto'], got []"),
     (["rbf", "spline"], "fill.auto: option 'candidates': unknown candidate 'spline' (choose from "
-                        "['biharmonic', 'kriging', 'plateau', 'powell_sabin', 'rbf', 'rbf_volume_auto'])"),
+                        "['biharmonic', 'idw', 'kriging', 'plateau', 'powell_sabin', 'rbf', 'rbf_volume_auto'])"),
 ])
 def test_invalid_candidates(value, message):
     with pytest.raises(StageError) as err:

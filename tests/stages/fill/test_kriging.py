@@ -46,6 +46,14 @@ def rough_case(seed):
     return found, hole, c, interp((c + o[:2])[:, ::-1]) - o[2]
 
 
+def ring_plane_and_mean_errors(found, hole, c, want):
+    """Errors at ``c`` of the two flat fills a rough-terrain fill must beat: the ring's least-squares plane and its
+    mean height."""
+    ring = ring_points(found.scan, found.field, hole)
+    a, b, cy = rim_plane(ring)
+    return a + b * c[:, 0] + cy * c[:, 1] - want, ring[:, 2].mean() - want
+
+
 SEEDS = range(6)
 
 
@@ -121,10 +129,9 @@ def test_kriging_beats_biharmonic_and_the_ring_plane_on_rough_terrain(rough):
     for found, hole, c, want in rough:
         err["kriging"].append(FillKriging().run(found.scan, found.field, hole).surface(c) - want)
         err["biharmonic"].append(FillBiharmonic().run(found.scan, found.field, hole).surface(c) - want)
-        ring = ring_points(found.scan, found.field, hole)
-        a, b, cy = rim_plane(ring)
-        err["plane"].append(a + b * c[:, 0] + cy * c[:, 1] - want)
-        err["flat"].append(ring[:, 2].mean() - want)
+        plane, flat = ring_plane_and_mean_errors(found, hole, c, want)
+        err["plane"].append(plane)
+        err["flat"].append(flat)
     rms = {k: _rms(v) for k, v in err.items()}
     # measured: kriging 0.447 (0.446 without anisotropy: the surface is isotropic), biharmonic 0.493, plane 0.550,
     # flat 0.590 (the surface: unit standard deviation); one conditional simulation (simulate = true) 0.564, about
