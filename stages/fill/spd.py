@@ -70,6 +70,7 @@ class SPDSolver:
     def __init__(self, pattern=None):
         self._keys = None  # the analysed lower triangle: keys, rows, cols (see _lower)
         self._symbolic = None
+        self._matrix = None
         self.fallbacks = 0  # solves that went to SuperLU (not positive definite to CHOLMOD)
         self.analyses = 0
         if pattern is not None:
@@ -80,6 +81,7 @@ class SPDSolver:
         """Take this lower-triangle pattern; CHOLMOD's analysis of it is made at the next solve."""
         self._keys, self._rows, self._cols = keys, rows, cols
         self._symbolic = None
+        self._matrix = None  # cvxopt's matrix of the pattern, built at the first solve; later ones set its values
         self.analyses += 1
 
     def solve(self, M, b):
@@ -113,7 +115,11 @@ class SPDSolver:
         else:
             self._analyse(keys, rows, cols)
             values = vals
-        A = cvxopt.spmatrix(values, self._rows, self._cols, (n, n))
+        if self._matrix is None:
+            self._matrix = cvxopt.spmatrix(values, self._rows, self._cols, (n, n))
+        else:  # the values in the pattern's column-major order, which the keys' order is: no triplets to sort
+            self._matrix.V = cvxopt.matrix(values)
+        A = self._matrix
         if self._symbolic is None:
             self._symbolic = cholmod.symbolic(A)
         try:

@@ -32,6 +32,24 @@ def test_solves_as_lu_does_and_analyses_once():
     assert solver.analyses == 1 and solver.fallbacks == 0
 
 
+def test_a_solver_reused_gives_the_bits_of_a_new_one():
+    """Later solves set the values of the one cvxopt matrix of the pattern (no triplets to sort again): the same
+    solution, bit for bit, as a solver made for that matrix alone; after a matrix outside the pattern too."""
+    rng = np.random.default_rng(2)
+    _, A = _laplacian_system(12, rng)
+    absA = abs(A)
+    pattern = absA.T @ absA
+    reused = SPDSolver(pattern=pattern)
+    for k in range(4):
+        M = (A.T @ sparse.diags(rng.uniform(0.1, 2.0, A.shape[0])) @ A).tocsc()
+        if k == 2:  # entries outside the pattern: analysed anew on M's, the matrix built anew
+            M = (M + sparse.eye(M.shape[0], k=-40) * 1e-3 + sparse.eye(M.shape[0], k=40) * 1e-3).tocsc()
+            pattern = M
+        b = rng.normal(size=M.shape[0])
+        assert np.array_equal(reused.solve(M, b), SPDSolver(pattern=pattern).solve(M, b))
+    assert reused.analyses == 2
+
+
 def test_an_entry_outside_the_pattern_is_analysed_anew():
     rng = np.random.default_rng(1)
     M, _ = _laplacian_system(8, rng)
