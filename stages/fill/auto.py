@@ -50,8 +50,8 @@ from stages.validate import OptionError, boolean, integer
 from .biharmonic import FillBiharmonic
 from .contract import FillStage, _reason, method_params
 
-__all__ = ["FillAuto", "CANDIDATES", "BlendSurface", "pseudo_hole", "cross_validation_problems", "score",
-           "held_out_error", "usable_problem", "band_width"]
+__all__ = ["FillAuto", "CANDIDATES", "AUTO_CANDIDATES", "BlendSurface", "pseudo_hole", "cross_validation_problems",
+           "score", "held_out_error", "usable_problem", "band_width"]
 
 _EIGHT = np.ones((3, 3), dtype=bool)
 
