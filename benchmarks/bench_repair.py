@@ -93,7 +93,9 @@ def auto_cost():
         stopped = patch.params.get("cv_stopped") or {}
         rows.append({"source": source, "label": label, "cells": hole.cells, "auto": patch.seconds, "chose": key,
                      "status": patch.status, "alone": alone.seconds, "budget": budget,
-                     "stopped": ", ".join(f"{k} after {v['problems']}/{v['of']}" for k, v in stopped.items())})
+                     "stopped": ", ".join(f"{k} not run ({v['refines']} {v['behind_by']:.2f}x the best on the band)"
+                                          if v.get("refines") else f"{k} after {v['problems']}/{v['of']}"
+                                          for k, v in stopped.items())})
         print(f"{label}: {hole.cells} cells, fill.auto {patch.seconds:.2f} s (chose {key}, alone "
               f"{alone.seconds:.2f} s, budget {budget:.2f} s)", flush=True)
     load1 = os.getloadavg()[0]
