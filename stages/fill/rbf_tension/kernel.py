@@ -112,9 +112,11 @@ def rbf_kernel(d, tau, *, kernel="reduced", derivatives=0):
     return _kernel(np.asarray(d, dtype=float), tau, kernel, derivatives)
 
 
-def _kernel(d, tau, kernel, derivatives):
+def _kernel(d, tau, kernel, derivatives, value=True):
+    """:func:`rbf_kernel` on checked input; ``value=False`` leaves the value out (None): the Gram matrices and
+    gradients read only the derivatives."""
     r = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
-    val = _phi(r, tau, kernel)
+    val = _phi(r, tau, kernel) if value or derivatives <= 0 else None
     if derivatives <= 0:
         return val
     g, h = _g_h(r, tau, kernel)
@@ -209,7 +211,7 @@ class _Basis:
         """Gradients (K, N+6, 2) and, if ``order == 2``, Hessians (K, N+6, 3) w.r.t. ``xi``."""
         N, K = len(self.c), len(xi)
         d = xi[:, None, :] - self.c[None, :, :]
-        res = _kernel(d, self.tau, self.kind, order)
+        res = _kernel(d, self.tau, self.kind, order, value=False)
         grad = np.zeros((K, self.n, 2))
         grad[:, :N] = res[1]
         k = self.pscale
