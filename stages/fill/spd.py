@@ -108,13 +108,16 @@ class SPDSolver:
             raise ValueError(f"SPDSolver.solve: M must be square and b of its size, got {M.shape} and {b.shape}")
         cvxopt, cholmod = _cholmod()
         keys, rows, cols, vals = _lower(M)
-        pos = None if self._keys is None else np.searchsorted(self._keys, keys)
-        if pos is not None and np.all(pos < len(self._keys)) and np.array_equal(self._keys[pos], keys):
-            values = np.zeros(len(self._keys))  # M's entries in the analysed pattern, zeros where it has none
-            values[pos] = vals
-        else:
-            self._analyse(keys, rows, cols)
+        if self._keys is not None and np.array_equal(keys, self._keys):  # the pattern itself: the usual case
             values = vals
+        else:
+            pos = None if self._keys is None else np.searchsorted(self._keys, keys)
+            if pos is not None and np.all(pos < len(self._keys)) and np.array_equal(self._keys[pos], keys):
+                values = np.zeros(len(self._keys))  # M's entries in the analysed pattern, zeros where it has none
+                values[pos] = vals
+            else:
+                self._analyse(keys, rows, cols)
+                values = vals
         if self._matrix is None:
             self._matrix = cvxopt.spmatrix(values, self._rows, self._cols, (n, n))
         else:  # the values in the pattern's column-major order, which the keys' order is: no triplets to sort
