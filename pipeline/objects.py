@@ -339,7 +339,6 @@ def choose_fairing(site: Site, patch, fill, *, points=None, welded_faces=None) -
     fair_errors = {False: [], True: []}  # per fairing operator (Laplace-Beltrami or not): its errors
     for j, (ph, idx, masked, label) in enumerate(problems):
         if not usable_problem(problems[j]):
-            fill_errors[j] = None
             for errs in fair_errors.values():
                 errs.append(None)
             continue

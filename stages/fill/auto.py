@@ -527,11 +527,11 @@ class FillAuto(FillStage):
         for key in sorted(stages, key=lambda k: _CV_COST.get(k, len(_CV_COST))):
             stage, total, behind = stages[key], 0.0, 0.0
             base = _REFINES.get(key)
-            if stop and not self["blend"] and band is not None and best is not None and base in stages:
-                ran_band = {k: errors[k][band] for k in stages if errors[k][band] is not None}
-                lead = min(ran_band, key=ran_band.get) if ran_band else None
-                if lead is not None and base in ran_band and \
-                        ran_band[base] > CV_STOP_FACTOR * max(ran_band[lead], _TINY):
+            ran_band = {} if base is None or not stop or self["blend"] or band is None or best is None else \
+                {k: errors[k][band] for k in stages if errors[k][band] is not None}
+            if base in ran_band:  # its base has run the band: gated on it
+                lead = min(ran_band, key=ran_band.get)
+                if ran_band[base] > CV_STOP_FACTOR * max(ran_band[lead], _TINY):
                     stopped[key] = {"problems": 0, "of": len(usable), "cv_rmse_so_far": None, "best": lead,
                                     "behind_by": float(ran_band[base] / max(ran_band[lead], _TINY)),
                                     "refines": base}
