@@ -25,6 +25,7 @@ BENCHMARKS = {
     "batch": ["bench_batch.py"],
     "robustness": ["bench_robustness.py"],
     "fidelity": ["fidelity.py"],
+    "heldout_dem": ["heldout_dem.py"],
     "fidelity_objects": ["fidelity_objects.py"],
     "centre_heights": ["centre_heights.py"],
     "io": ["bench_io.py"],
