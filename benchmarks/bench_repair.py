@@ -75,6 +75,7 @@ def auto_cost():
     """fill.auto's seconds per hole and its chosen candidate's, per hole; the markdown lines."""
     from pipeline.registry import STAGES
     from stages.fill.auto import CANDIDATES, FillAuto
+    from stages.fill.rbf_tension.kernel import _GRAM_CACHE
 
     load0 = os.getloadavg()[0]
     auto = FillAuto()
@@ -85,14 +86,23 @@ def auto_cost():
                 STAGES[stage_name](**opts).run(scan, field, hole)
             auto.run(scan, field, hole)
             warm = True
+        # each run cold: the RBF Gram matrices cached by an earlier run of this hole (the warm-up, or fill.auto's
+        # own fill of it before the chosen candidate's run alone) would time a fill no user run pays
+        _GRAM_CACHE.clear()
+        c0 = time.process_time()
         patch = auto.run(scan, field, hole)
+        auto_cpu = time.process_time() - c0
         key = patch.params.get("candidate")
         stage_name, opts = CANDIDATES[key]
+        _GRAM_CACHE.clear()
+        c0 = time.process_time()
         alone = STAGES[stage_name](**opts).run(scan, field, hole)
+        alone_cpu = time.process_time() - c0
         budget = 3 * alone.seconds + 0.5
         stopped = patch.params.get("cv_stopped") or {}
         rows.append({"source": source, "label": label, "cells": hole.cells, "auto": patch.seconds, "chose": key,
-                     "status": patch.status, "alone": alone.seconds, "budget": budget,
+                     "status": patch.status, "alone": alone.seconds, "budget": budget, "auto_cpu": auto_cpu,
+                     "alone_cpu": alone_cpu,
                      "stopped": ", ".join(f"{k} not run ({v['refines']} {v['behind_by']:.2f}x the best on the band)"
                                           if v.get("refines") else f"{k} after {v['problems']}/{v['of']}"
                                           for k, v in stopped.items())})
@@ -104,13 +114,18 @@ def auto_cost():
          f"{os.cpu_count()} cores shared with other jobs, load average {load0:.2f} at the start and {load1:.2f} at "
          "the end. Every hole fill.auto cross-validates (past `tiny_cells`) of the sample scans (default config) and "
          "of the fidelity suite's cases: `fill.auto`'s `run`, then its chosen candidate's own `run` on the same "
-         "hole. Target (issue 15): fill.auto within 3 × the chosen candidate's seconds + 0.5 s.", "",
-         "| source | hole | cells | fill.auto s | chose | chosen alone s | budget s | within | stopped early |",
-         "|---|---|---|---|---|---|---|---|---|"]
+         "hole. Target (issue 15): fill.auto within 3 × the chosen candidate's seconds + 0.5 s. Both in wall "
+         "seconds (the stage's own timing) and in the process's CPU seconds (`time.process_time`: a fill runs on "
+         "one thread, and CPU time leaves out the other jobs that share the host's cores, which wall time does "
+         "not; the budget's fixed 0.5 s does not grow with them).", "",
+         "| source | hole | cells | fill.auto s | chose | chosen alone s | budget s | within | fill.auto CPU s | "
+         "alone CPU s | within (CPU) | stopped early |",
+         "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         L.append(f"| {r['source']} | {r['label']} | {r['cells']} | {r['auto']:.2f} | {r['chose']}"
                  f"{'' if r['status'] == 'filled' else ' (' + r['status'] + ')'} | {r['alone']:.2f} | "
-                 f"{r['budget']:.2f} | {'yes' if r['auto'] <= r['budget'] else '**no**'} | {r['stopped']} |")
+                 f"{r['budget']:.2f} | {'yes' if r['auto'] <= r['budget'] else '**no**'} | {r['auto_cpu']:.2f} | "
+                 f"{r['alone_cpu']:.2f} | {'yes' if within_cpu(r) else '**no**'} | {r['stopped']} |")
     L.append("")
     for source in ("sample", "fidelity"):
         sel = [r for r in rows if r["source"] == source]
@@ -123,8 +138,15 @@ def auto_cost():
                  f"{statistics.median(r['auto'] for r in sel):.2f} s a hole ({sum(r['auto'] for r in sel):.1f} s "
                  f"in all) against {sum(r['alone'] for r in sel):.1f} s for the chosen candidates alone; "
                  f"median ratio {statistics.median(ratio):.1f}×"
-                 + (f"; past the budget by {min(over):.2f}–{max(over):.2f} s" if over else "") + ".")
+                 + (f"; past the budget by {min(over):.2f}–{max(over):.2f} s" if over else "")
+                 + f"; in CPU seconds within the budget {sum(within_cpu(r) for r in sel)}, fill.auto "
+                 f"{sum(r['auto_cpu'] for r in sel):.1f} s in all against {sum(r['alone_cpu'] for r in sel):.1f} s.")
     return L
+
+
+def within_cpu(row):
+    """Whether fill.auto's CPU seconds are within 3 x its chosen candidate's CPU seconds + 0.5 s."""
+    return row["auto_cpu"] <= 3 * row["alone_cpu"] + 0.5
 
 
 def main():
