@@ -48,7 +48,7 @@ from stages.types import Hole
 from stages.validate import OptionError, boolean, integer
 
 from .biharmonic import FillBiharmonic
-from .contract import FillStage, _reason, method_params
+from .contract import FillStage, _reason, method_params, ring_width
 
 __all__ = ["FillAuto", "CANDIDATES", "AUTO_CANDIDATES", "BlendSurface", "pseudo_hole", "cross_validation_problems",
            "score", "held_out_error", "usable_problem", "band_width"]
@@ -156,14 +156,6 @@ def _without(field, flat_cells):
         covered = np.array(field.covered)
         covered.ravel()[flat_cells] = False
     return replace(field, height=height, count=count, covered=covered)
-
-
-def _ring_width(hole):
-    """The ring width the detect stage used for this hole (chessboard distance of its farthest ring cell)."""
-    if not hole.ring_mask.any():
-        return 3
-    d = ndimage.distance_transform_cdt(~hole.mask, metric="chessboard")
-    return int(max(1, d[hole.ring_mask].max()))
 
 
 def _placements(field, tight, ring_width, hole, folds):
@@ -274,7 +266,7 @@ def _problems(scan, field, hole, folds):
     """Cross-validation problems: list of (pseudo Hole, held-out point indices, masked field, description)."""
     from scipy.spatial import cKDTree
 
-    rw = _ring_width(hole)
+    rw = ring_width(hole)
     hr, hc = np.nonzero(hole.mask)
     tight = hole.mask[hr.min():hr.max() + 1, hc.min():hc.max() + 1]
     out = []

@@ -19,7 +19,7 @@ from stages.validate import auto_or, integer
 
 from .regions import CellRegion
 
-__all__ = ["FillStage", "one_blas_thread", "ClippedSurface", "hole_region", "ring_points", "rim_plane",
+__all__ = ["FillStage", "one_blas_thread", "ClippedSurface", "hole_region", "ring_points", "ring_width", "rim_plane",
            "sane_height_range", "patch_measures", "method_params", "WORKERS"]
 
 #: every fill stage's option: how many holes of a scan are filled at once (``pipeline/fill_pool.py``)
@@ -43,6 +43,17 @@ def hole_region(field: HeightField, hole: Hole, mask=None) -> CellRegion:
 def ring_points(scan: Scan, field: HeightField, hole: Hole) -> np.ndarray:
     """Raw scan points of the hole's ring in the local frame, shape (K, 3)."""
     return field.frame.to_local(scan.points[hole.ring_indices])
+
+
+def ring_width(hole: Hole) -> int:
+    """The ring width the detect stage used for this hole: the chessboard distance of its farthest ring cell (3
+    without ring cells)."""
+    from scipy import ndimage
+
+    if not hole.ring_mask.any():
+        return 3
+    d = ndimage.distance_transform_cdt(~hole.mask, metric="chessboard")
+    return int(max(1, d[hole.ring_mask].max()))
 
 
 def rim_plane(ring):

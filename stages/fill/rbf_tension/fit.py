@@ -508,11 +508,12 @@ _MU0_GIVEN = 100.0  # volume weight for a prescribed target
 
 
 def fill_hole_rbf(ring_xy, ring_z, region, *, centers="auto", tau="auto", smoothing="auto", volume=None,
-                  seed=0, measure_volume=True):
+                  seed=0, measure_volume=True, domain=None):
     """Fill one pipeline hole from the ring of scan points around it.
 
     Works in normalised coordinates (``xi = (x - x0) / L``, heights minus their median) and returns a surface
-    in the caller's units. Omega is the hole's bounding box grown to cover the ring's bounding box.
+    in the caller's units. Omega is ``domain``, by default the hole's bounding box grown to cover the ring's
+    bounding box.
 
     Scale-free parameters (what ``tau`` / ``smoothing`` numbers mean): ``tau_n = tau * L`` and
     ``lambda0 = M mu0 / |H|^2``, ``lambda1 = M mu1``, ``lambda2 = M mu2 L^2`` -- i.e. ``mu1, mu2`` weigh the
@@ -529,7 +530,7 @@ def fill_hole_rbf(ring_xy, ring_z, region, *, centers="auto", tau="auto", smooth
         The hole.
     centers : "auto" or int
         ``k`` for a ``k x k`` grid on Omega, or "auto": ``kx x ky`` grid with spacing about a third of the
-        hole's size, limited to about ``M / 4`` unknowns.
+        hole's size over the box of the hole and the ring points, limited to about ``M / 4`` unknowns.
     tau : "auto" or float
         Normalised tension ``tau * L``; "auto" picks from ``(0.3, 3, 30)`` by cross-validation.
     smoothing : "auto" or (mu0, mu1, mu2)
@@ -548,6 +549,10 @@ def fill_hole_rbf(ring_xy, ring_z, region, *, centers="auto", tau="auto", smooth
         Integrate the surface over the hole (``surface.hole_volume``, ``info["achieved"]["volume"]``). Without a
         volume target it is a report figure: False leaves it NaN and skips the hole's moments (fill.auto's
         held-out problems read the surface alone; the surface is the same).
+    domain : (x0, x1, y0, y1), optional
+        Omega, the rectangle of the centres and of the semi-norms; it must hold the hole's bounds and every ring
+        point. The Gram matrices depend on Omega only through its shape (they are cached by it): holes of one
+        shape on a grid, given their cells' rectangle grown by the ring's width, share them.
 
     Returns
     -------
@@ -576,6 +581,15 @@ def fill_hole_rbf(ring_xy, ring_z, region, *, centers="auto", tau="auto", smooth
     hb = tuple(float(v) for v in region.bounds)
     rb = (ring_xy[:, 0].min(), ring_xy[:, 0].max(), ring_xy[:, 1].min(), ring_xy[:, 1].max())
     dom = (min(hb[0], rb[0]), max(hb[1], rb[1]), min(hb[2], rb[2]), max(hb[3], rb[3]))
+    if domain is not None:
+        given = tuple(float(v) for v in np.asarray(domain, dtype=float).ravel())
+        if len(given) != 4 or not all(np.isfinite(given)) or not (given[0] < given[1] and given[2] < given[3]):
+            raise ValueError(f"domain must be finite (x0, x1, y0, y1) with x0 < x1 and y0 < y1, got {domain!r}")
+        tol = 1e-9 * max(given[1] - given[0], given[3] - given[2])
+        if given[0] > dom[0] + tol or given[1] < dom[1] - tol or given[2] > dom[2] + tol or given[3] < dom[3] - tol:
+            raise ValueError(f"domain {given} must hold the hole and the ring points, which span "
+                             f"({dom[0]:.6g}, {dom[1]:.6g}, {dom[2]:.6g}, {dom[3]:.6g})")
+    data_dom, dom = dom, (dom if domain is None else given)
     frame = _Frame(dom)
     L = frame.L
     qp, qw = region.quadrature()
@@ -585,7 +599,7 @@ def fill_hole_rbf(ring_xy, ring_z, region, *, centers="auto", tau="auto", smooth
     if isinstance(centers, str):
         if centers != "auto":
             raise ValueError(f"centers must be 'auto' or an int, got {centers!r}")
-        kx, ky = _auto_grid(dom, hb, M)
+        kx, ky = _auto_grid(data_dom, hb, M)  # as many centres as the data's box asks for, spread over Omega
     elif isinstance(centers, (int, np.integer)) and not isinstance(centers, bool) and centers >= 2:
         kx = ky = int(centers)
     else:

@@ -4,7 +4,9 @@ fitted locally to the raw ring points of each hole (kernel beside it: :mod:`.ker
 from __future__ import annotations
 
 from stages.base import Option
-from stages.fill.contract import FillStage, hole_region, rim_plane, ring_points
+import numpy as np
+
+from stages.fill.contract import FillStage, hole_region, rim_plane, ring_points, ring_width
 from stages.validate import OptionError, auto_or, integer, list_of, none_or, number
 
 from .fit import fill_hole_rbf
@@ -25,6 +27,19 @@ def _smoothing(value, *, name):
     if len(items) != 3:
         raise OptionError(f"option '{name}' must be \"auto\" or [mu0, mu1, mu2], got {value!r}")
     return items
+
+
+def _domain(field, hole, ring):
+    """Omega: the hole's cells' rectangle grown by its ring's width in cells (and by any ring point beyond it).
+    Cell-aligned, it has the same shape for every hole of the same shape and ring width, so fill.auto's copies of
+    a hole and the hole itself share their Gram matrices (cached by Omega's shape), where the bounding box of the
+    ring points (which the raw points' spread sets) gave each its own."""
+    if not len(ring):
+        return None  # the kernel says what is missing
+    grow = ring_width(hole) * field.cell_size
+    x0, x1, y0, y1 = (float(v) for v in hole.bbox)
+    return (min(x0 - grow, float(np.min(ring[:, 0]))), max(x1 + grow, float(np.max(ring[:, 0]))),
+            min(y0 - grow, float(np.min(ring[:, 1]))), max(y1 + grow, float(np.max(ring[:, 1]))))
 
 
 class FillRBFTension(FillStage):
@@ -58,7 +73,8 @@ class FillRBFTension(FillStage):
         target = None if volume in (None, "auto") else volume + under_plane
         surface, info = fill_hole_rbf(ring[:, :2], ring[:, 2], region, centers=self["centers"], tau=self["tau"],
                                       smoothing=self["smoothing"], volume="auto" if volume == "auto" else target,
-                                      seed=self["seed"], measure_volume=measure_volume)
+                                      seed=self["seed"], measure_volume=measure_volume,
+                                      domain=_domain(field, hole, ring))
         return surface, info, under_plane
 
     def fill(self, scan, field, hole):

@@ -458,6 +458,28 @@ def test_fill_hole_rbf_invalid_inputs_and_failure(monkeypatch):
         fill_hole_rbf(xy, z, reg, tau=1.0, smoothing=(0, 0, 1e-8))
 
 
+def test_fill_hole_rbf_domain_given():
+    xy, z, reg = make_ring_case(smooth)
+    hb = reg.bounds
+    box = (min(hb[0], xy[:, 0].min()), max(hb[1], xy[:, 0].max()), min(hb[2], xy[:, 1].min()),
+           max(hb[3], xy[:, 1].max()))
+    q = reg.quadrature()[0]
+    # the default Omega handed over: the same surface, bit for bit
+    surf, info = fill_hole_rbf(xy, z, reg)
+    same, _ = fill_hole_rbf(xy, z, reg, domain=box)
+    np.testing.assert_array_equal(same(q), surf(q))
+    # a larger Omega spreads as many centres over it (their count is the data's box's) and still fills the hole
+    wide = (box[0] - 0.1, box[1] + 0.1, box[2] - 0.1, box[3] + 0.1)
+    grown, grown_info = fill_hole_rbf(xy, z, reg, domain=wide)
+    assert grown_info["params"]["centers"] == info["params"]["centers"]
+    assert in_hole_error(smooth, grown, reg, 1, 1)[0] < 1e-2  # 4.65e-3 on the default Omega (above)
+    with pytest.raises(ValueError, match=r"^domain \(.*\) must hold the hole and the ring points, which span "):
+        fill_hole_rbf(xy, z, reg, domain=(box[0] + 0.05, box[1], box[2], box[3]))
+    with pytest.raises(ValueError, match=r"^domain must be finite \(x0, x1, y0, y1\) with x0 < x1 and y0 < y1, "
+                                         r"got \(1, 0, 0, 1\)$"):
+        fill_hole_rbf(xy, z, reg, domain=(1, 0, 0, 1))
+
+
 def test_fill_hole_rbf_large_ring_cv_path_matches_dense(monkeypatch):
     xy, z, reg = make_ring_case(smooth)
     _, info_dense = fill_hole_rbf(xy, z, reg)

@@ -93,3 +93,37 @@ def test_skipped_cross_validation_is_in_the_report():
     assert h["reason"] == "cross-validation skipped (M=34 < 60 ring points): default tension and smoothing"
     assert h["params"]["cv"] == "skipped: M=34 < 60 ring points"
     assert h["params"]["tau_normalised"] == 0.3  # the kernel's default, as the report says
+
+
+def test_holes_of_one_shape_share_their_gram_matrices():
+    """Omega is the hole's cells' rectangle grown by its ring's width: two copies of one shape (fill.auto's
+    problems, and the hole itself) get the same Omega's shape and so the same cached Gram matrices, where the
+    box of their ring points (the raw points' spread) gives each its own."""
+    import stages.fill.rbf_tension.kernel as K
+    from pipeline.runner import inspect, resolve_pipeline
+    from stages.fill.auto import _without, pseudo_hole
+    from stages.fill.contract import hole_region, ring_points
+    from stages.fill.rbf_tension import fill_hole_rbf
+
+    found = inspect(make_scan(dome, [], n=100, spacing=0.0135), resolve_pipeline(None, settings={"project.frame": "z"}))
+    tight = np.ones((4, 5), dtype=bool)
+    tight[0, 0] = tight[-1, -1] = False
+    copies = []
+    for corner in ((8, 9), (20, 14)):
+        hole, held = pseudo_hole(found.field, tight, *corner, 3)
+        copies.append((hole, _without(found.field, held)))
+    stage = FillRBFTension()
+    K._GRAM_CACHE.clear()
+    for hole, field in copies:
+        surface = stage.fill_surface(found.scan, field, hole)
+        rows, cols = hole.window
+        rr, cc = np.nonzero(hole.mask)
+        xy = field.cell_centers(rr + rows.start, cc + cols.start)
+        truth = dome(xy[:, 0] + field.frame.origin[0], xy[:, 1] + field.frame.origin[1]) - field.frame.origin[2]
+        assert np.sqrt(np.mean((surface(xy) - truth) ** 2)) < 1e-3 * np.ptp(truth) + 1e-4
+    assert len(K._GRAM_CACHE) == 3  # one per tension of the search, for both copies
+    K._GRAM_CACHE.clear()
+    for hole, field in copies:  # the ring points' own boxes: six
+        ring = ring_points(found.scan, field, hole)
+        fill_hole_rbf(ring[:, :2], ring[:, 2], hole_region(field, hole), measure_volume=False)
+    assert len(K._GRAM_CACHE) == 6
