@@ -3,9 +3,9 @@ fitted locally to the raw ring points of each hole (kernel beside it: :mod:`.ker
 
 from __future__ import annotations
 
-from stages.base import Option
 import numpy as np
 
+from stages.base import Option
 from stages.fill.contract import FillStage, hole_region, rim_plane, ring_points, ring_width
 from stages.validate import OptionError, auto_or, integer, list_of, none_or, number
 
