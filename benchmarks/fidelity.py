@@ -24,7 +24,6 @@ it runs ``fill.biharmonic``'s ``centre_heights`` comparison on the same holes.
 from __future__ import annotations
 
 import argparse
-import math
 import multiprocessing as mp
 import os
 import sys
