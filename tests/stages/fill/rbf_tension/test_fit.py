@@ -473,8 +473,11 @@ def test_fill_hole_rbf_domain_given():
     grown, grown_info = fill_hole_rbf(xy, z, reg, domain=wide)
     assert grown_info["params"]["centers"] == info["params"]["centers"]
     assert in_hole_error(smooth, grown, reg, 1, 1)[0] < 1e-2  # 4.65e-3 on the default Omega (above)
-    with pytest.raises(ValueError, match=r"^domain \(.*\) must hold the hole and the ring points, which span "):
-        fill_hole_rbf(xy, z, reg, domain=(box[0] + 0.05, box[1], box[2], box[3]))
+    short = (box[0] + 0.05, box[1], box[2], box[3])
+    with pytest.raises(ValueError) as err:
+        fill_hole_rbf(xy, z, reg, domain=short)
+    assert str(err.value) == (f"domain {tuple(float(v) for v in short)} must hold the hole and the ring points, "
+                              f"which span ({box[0]:.6g}, {box[1]:.6g}, {box[2]:.6g}, {box[3]:.6g})")
     with pytest.raises(ValueError, match=r"^domain must be finite \(x0, x1, y0, y1\) with x0 < x1 and y0 < y1, "
                                          r"got \(1, 0, 0, 1\)$"):
         fill_hole_rbf(xy, z, reg, domain=(1, 0, 0, 1))
