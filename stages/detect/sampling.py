@@ -503,6 +503,15 @@ def _fill_nearest(field, valid):
     return field[idx[0], idx[1]]
 
 
+def _nonzero2d(mask):
+    """``np.nonzero`` of a 2-D mask, the same (rows, cols) in the same order: from the flat indices, which numpy
+    finds 4-30x faster than the 2-D ones (the sparser the mask, the larger the gain). Two index arrays at a time,
+    as numpy's: the columns take the flat indices' memory."""
+    flat = np.flatnonzero(mask)
+    rows = flat // mask.shape[1]
+    return rows, np.remainder(flat, mask.shape[1], out=flat)
+
+
 def _blocks(a, k):
     """Expand a per-block field (by, bx) to per-cell (by*k, bx*k)."""
     return np.repeat(np.repeat(a, k, axis=0), k, axis=1)
@@ -533,7 +542,12 @@ def _statistical(xy, box, *, cell, false_rate, min_spacings, tile_points, max_ce
         np.add(cy, cx, out=cid[s:e])
 
     for_blocks(n, _CHUNK, coarse_block)
-    ccount = np.bincount(cid, minlength=ncx * ncy)
+    if ncx * ncy > _CHUNK:  # (past ~67 M points, where a block's counts would cost more than its points)
+        ccount = np.bincount(cid, minlength=ncx * ncy)
+    else:  # counted a block at a time: no 8-byte copy of every point's cell
+        ccount = np.zeros(ncx * ncy, dtype=np.int64)
+        for s in range(0, n, _CHUNK):
+            ccount += np.bincount(cid[s:s + _CHUNK], minlength=ncx * ncy)
     cc_occ = ccount[ccount > 0].astype(np.float64)
     rho_med = _weighted_quantile(cc_occ, cc_occ, 0.5) / c0 ** 2
     rho_hi = _weighted_quantile(cc_occ, cc_occ, 0.9) / c0 ** 2
@@ -1132,15 +1146,15 @@ def _sub_tile_pass(D, ts, level, above, T, tc):
         # counts as uint8 sums (4x faster than over bool); D x low is D or +0 (D >= 0): the same sums as np.where
         nd[si] = low.view(np.uint8).sum(axis=0, dtype=np.uint16).reshape(nsx, ts).sum(axis=1)
         sd[si] = np.multiply(blk, low).sum(axis=0, dtype=np.float64).reshape(nsx, ts).sum(axis=1)
-        rr, cc = np.nonzero(blk > np.repeat(T32[si * ts // tc], tc)[None, :])
+        rr, cc = _nonzero2d(blk > np.repeat(T32[si * ts // tc], tc)[None, :])
         rows.append(rr + si * ts)
         cols.append(cc)
     return nd, sd, np.concatenate(rows), np.concatenate(cols)
 
 
 def _points_where(mask, psub):
-    """Indices (ascending) of the points whose sub-tile is set in ``mask`` (bool, one per sub-tile; ``psub``
-    the points' sub-tiles), a block of points a thread."""
+    """Indices (ascending) of the points whose sub-tile (or cell) is set in ``mask`` (bool, one per sub-tile;
+    ``psub`` the points' sub-tiles), a block of points a thread."""
     parts = for_blocks(len(psub), _CHUNK, lambda s, e: np.flatnonzero(mask[psub[s:e]]) + s)
     return np.concatenate(parts) if parts else np.zeros(0, dtype=np.intp)
 
@@ -1194,7 +1208,7 @@ def _exact_tail(ctx, g_eff, valid, cap):
             bb = (slice(max(-dy, 0), h + min(-dy, 0)), slice(max(-dx, 0), wd + min(-dx, 0)))
             m[a] &= w[a] >= w[bb]
         m &= w > np.float32(0.72)  # not an occupied cell (whose point is within 0.71 of its centre)
-        rr, cc = np.nonzero(m)
+        rr, cc = _nonzero2d(m)
         rows.append(rr + R0)
         cols.append(cc + C0)
     rr, cc = np.concatenate(rows), np.concatenate(cols)
@@ -1340,11 +1354,11 @@ def _union_of_discs(seeds, mask, ro_cell, reach):
     seeds' boundary cells."""
     cand = ndimage.binary_dilation(seeds, structure=_EIGHT, iterations=reach, mask=mask)
     cand &= ~seeds
-    cr, cc = np.nonzero(cand)
+    cr, cc = _nonzero2d(cand)
     region = seeds.copy()
     if len(cr):
         edge = seeds & ~ndimage.binary_erosion(seeds, structure=_EIGHT, border_value=0)
-        er, ec = np.nonzero(edge)
+        er, ec = _nonzero2d(edge)
         d, _ = cKDTree(np.c_[er, ec]).query(np.c_[cr, cc], k=1, distance_upper_bound=reach + 1.0)
         ok = d <= ro_cell[cr, cc]
         region[cr[ok], cc[ok]] = True
@@ -1454,10 +1468,10 @@ def _hole_table(labels, origin, c, D, g_tile, tc, windows=None):
     ``windows``: per hole 1..K, a window (slice, slice) holding all its cells, so that the whole grid is not
     scanned (each hole's cells in the same order, so the same sums)."""
     if windows is None:
-        rr, cc = np.nonzero(labels)
+        rr, cc = _nonzero2d(labels)
         lab = labels[rr, cc].astype(np.int64)
     else:
-        parts = [np.nonzero(labels[w] == k) for k, w in enumerate(windows, start=1)]  # a loop over the holes
+        parts = [_nonzero2d(labels[w] == k) for k, w in enumerate(windows, start=1)]  # a loop over the holes
         rr = np.concatenate([p[0] + w[0].start for p, w in zip(parts, windows)] + [np.zeros(0, np.intp)])
         cc = np.concatenate([p[1] + w[1].start for p, w in zip(parts, windows)] + [np.zeros(0, np.intp)])
         lab = np.repeat(np.arange(1, len(windows) + 1, dtype=np.int64), [len(p[0]) for p in parts])

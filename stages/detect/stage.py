@@ -17,7 +17,7 @@ from stages.base import Option, Stage
 from stages.types import HeightField, Hole, Scan
 from stages.validate import choice, integer, none_or, number
 
-from .sampling import LATTICE_SQUARE, detect_sampling_holes, enclosed_labels, grid_like, lattice_gaps
+from .sampling import LATTICE_SQUARE, _points_where, detect_sampling_holes, enclosed_labels, grid_like, lattice_gaps
 
 __all__ = ["Detect", "find_holes", "sampling_labels"]
 
@@ -221,12 +221,12 @@ def _distinct_share(field: HeightField, local_xy, *, window=40, least=5000):
     return len(np.unique(places)) / max(len(pts), 1)
 
 
-def _points_by_cell(point_cell, wanted_cells):
-    """Indices of the points lying in each of ``wanted_cells`` (flat cell ids), as (cells_sorted, starts, idx):
-    the points of ``cells_sorted[k]`` are ``idx[starts[k]:starts[k+1]]``."""
-    flag = np.zeros(int(point_cell.max()) + 1 if len(point_cell) else 1, dtype=bool)
-    flag[wanted_cells[wanted_cells < len(flag)]] = True
-    cand = np.flatnonzero(flag[point_cell])
+def _points_by_cell(point_cell, wanted_cells, cells):
+    """Indices of the points lying in each of ``wanted_cells`` (flat cell ids below ``cells``, the grid's count),
+    as (cells_sorted, starts, idx): the points of ``cells_sorted[k]`` are ``idx[starts[k]:starts[k+1]]``."""
+    flag = np.zeros(cells, dtype=bool)
+    flag[wanted_cells] = True
+    cand = _points_where(flag, point_cell)
     order = np.argsort(point_cell[cand], kind="stable")
     cand = cand[order]
     cells = point_cell[cand]
@@ -387,7 +387,7 @@ class Detect(Stage):
             ring_masks.append(ring)
             rr, cc = np.nonzero(ring)
             ring_flat.append((rr + rows.start) * nx + (cc + cols.start))
-        uniq, starts, idx = _points_by_cell(field.point_cell, np.unique(np.concatenate(ring_flat)))
+        uniq, starts, idx = _points_by_cell(field.point_cell, np.unique(np.concatenate(ring_flat)), field.height.size)
         folded_cell, judged_cell = _folded_cells(field, scan.points, uniq, starts, idx)
         holes = []
         for k, ((rows, cols), ring, flat) in enumerate(zip(windows, ring_masks, ring_flat), start=1):

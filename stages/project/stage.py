@@ -29,8 +29,12 @@ def frame_from_normal(normal, origin):
     return Frame(rotation=np.stack([x, y, n]), origin=origin)
 
 
-def _sample(points, size, seed=0):
-    """About ``size`` random rows (drawn with replacement: a permutation of 10 M rows costs more than the fit)."""
+def _sample(points, size, seed=0, *, drawn=None):
+    """About ``size`` random rows (drawn with replacement: a permutation of 10 M rows costs more than the fit); the
+    same rows for every array of the same length. ``drawn``: those rows, when the caller has them already (a
+    gather of 200 k rows from 10 M costs 30 ms, and :class:`Project` needs them five times)."""
+    if drawn is not None:
+        return drawn
     if len(points) <= size:
         return points
     return points[_sorted_unique(np.random.default_rng(seed).integers(0, len(points), size=size))]
@@ -45,16 +49,17 @@ def _sorted_unique(a):
     return a[keep]
 
 
-def axis_frame(points, axis):
-    """Frame whose height is the scan axis ``x``, ``y`` or ``z`` (local xy a cyclic permutation of the others)."""
+def axis_frame(points, axis, *, drawn=None):
+    """Frame whose height is the scan axis ``x``, ``y`` or ``z`` (local xy a cyclic permutation of the others).
+    ``drawn``: as for :func:`fit_plane_frame`."""
     perm = {"x": (1, 2, 0), "y": (2, 0, 1), "z": (0, 1, 2)}[axis]
-    origin = np.median(_sample(points, _SAMPLE), axis=0)
+    origin = np.median(_sample(points, _SAMPLE, drawn=drawn), axis=0)
     return Frame(rotation=np.eye(3)[list(perm)], origin=origin)
 
 
-def normal_frame(points, normal):
-    """Frame whose height is along an explicit normal (3,)."""
-    return frame_from_normal(normal, np.median(_sample(points, _SAMPLE), axis=0))
+def normal_frame(points, normal, *, drawn=None):
+    """Frame whose height is along an explicit normal (3,). ``drawn``: as for :func:`fit_plane_frame`."""
+    return frame_from_normal(normal, np.median(_sample(points, _SAMPLE, drawn=drawn), axis=0))
 
 
 #: a fitted frame is turned in its plane when the footprint's tightest rectangle covers less than this share of its
@@ -100,10 +105,11 @@ def footprint_alignment(xy):
     return float(angles[best]), float(area[best] / box)
 
 
-def aligned_to_footprint(frame, points):
+def aligned_to_footprint(frame, points, *, drawn=None):
     """``frame`` turned in its plane so that the points' footprint's tightest rectangle lies along its axes, where
-    that shrinks the footprint's box below :data:`ALIGN_GAIN` of what it is; else ``frame`` itself."""
-    angle, ratio = footprint_alignment(frame.to_local(_sample(points, _SAMPLE))[:, :2])
+    that shrinks the footprint's box below :data:`ALIGN_GAIN` of what it is; else ``frame`` itself. ``drawn``: as
+    for :func:`fit_plane_frame`."""
+    angle, ratio = footprint_alignment(frame.to_local(_sample(points, _SAMPLE, drawn=drawn))[:, :2])
     if not ratio < ALIGN_GAIN:
         return frame
     c, s = np.cos(angle), np.sin(angle)
@@ -125,12 +131,13 @@ def _lmeds_plane(q, *, trials=300, seed=0):
             raise ValueError("all points are at the same spot: no plane to project onto")
         raise ValueError("all points are on a line: no plane to project onto")
     n, tri = n[ok] / norm[ok, None], tri[ok]
-    med = np.median(np.abs(sub @ n.T - np.einsum("tj,tj->t", tri[:, 0], n)), axis=0)
+    # the residuals of each trial plane as a row: a median along rows is 25 % faster than down columns
+    med = np.median(np.ascontiguousarray(np.abs(sub @ n.T - np.einsum("tj,tj->t", tri[:, 0], n)).T), axis=1)
     best = int(np.argmin(med))
     return n[best], tri[best, 0]
 
 
-def fit_plane_frame(points, *, iterations=5, seed=0):
+def fit_plane_frame(points, *, iterations=5, seed=0, drawn=None):
     """Best-fit plane: a least-median-of-squares start (robust to outliers), then PCA with iterative Tukey
     reweighting of the residuals.
 
@@ -139,6 +146,10 @@ def fit_plane_frame(points, *, iterations=5, seed=0):
     points : ndarray, shape (N, 3)
     iterations : int
         Reweighting rounds.
+    seed : int
+        Of the random sample of ``points`` the fit works on.
+    drawn : ndarray, shape (K, 3), optional
+        That sample, when the caller has drawn it (``_sample(points, 200_000, seed)``).
 
     Returns
     -------
@@ -151,7 +162,7 @@ def fit_plane_frame(points, *, iterations=5, seed=0):
     ValueError
         All points on a line.
     """
-    p = _sample(points, _SAMPLE, seed)
+    p = _sample(points, _SAMPLE, seed, drawn=drawn)
     origin = np.median(p, axis=0)
     q = p - origin  # relative to a nearby point: no precision lost to georeferenced offsets
     normal, on_plane = _lmeds_plane(q, seed=seed)
@@ -177,7 +188,7 @@ def fit_plane_frame(points, *, iterations=5, seed=0):
     return frame_from_normal(normal, origin + np.average(q, axis=0, weights=w))
 
 
-def folded_fraction(local, *, seed=0, sample=200_000, per_cell=12):
+def folded_fraction(local, *, seed=0, sample=200_000, per_cell=12, drawn=None):
     """Fraction of the footprint where the scan holds more than one surface over the frame (not 2.5D).
 
     On a subsample, binned coarsely enough to hold ~``per_cell`` points a cell: a cell is folded when the
@@ -187,12 +198,14 @@ def folded_fraction(local, *, seed=0, sample=200_000, per_cell=12):
     Parameters
     ----------
     local : ndarray, shape (N, 3)
+    drawn : ndarray, shape (K, 3), optional
+        The subsample, when the caller has drawn it (``_sample(local, sample, seed)``).
 
     Returns
     -------
     float in [0, 1]
     """
-    q = _sample(local, sample, seed)
+    q = _sample(local, sample, seed, drawn=drawn)
     lo, hi = q[:, :2].min(axis=0), q[:, :2].max(axis=0)
     occupied_area = np.prod(np.maximum(hi - lo, 1e-300))
     h = np.sqrt(occupied_area * per_cell / len(q))
@@ -364,12 +377,12 @@ def _nn_median(pts, query):
     return spacing
 
 
-def _raster(xy):
+def _raster(xy, *, drawn=None):
     """The lattice (pitch, x0, y0) of points that are a raster's nodes, or None (relative to their median: a
-    georeferenced raster's coordinates keep their digits)."""
+    georeferenced raster's coordinates keep their digits). ``drawn``: ``_sample(xy, _SAMPLE)``, when drawn."""
     from stages.detect.sampling import raster_lattice
 
-    centre = np.median(_sample(xy, _SAMPLE), axis=0)
+    centre = np.median(_sample(xy, _SAMPLE, drawn=drawn), axis=0)
     lattice = raster_lattice(xy, offset=centre)
     return None if lattice is None else (lattice[0], lattice[1] + centre[0], lattice[2] + centre[1])
 
@@ -429,12 +442,11 @@ def bin_heights(local, *, cell_size, aggregate="mean", grid_origin=None):
     for_blocks(len(local), 1 << 20, cells_of_block)
     size = nx * ny
     count = np.bincount(point_cell, minlength=size)
-    known = count > 0
-    s1 = np.bincount(point_cell, weights=z, minlength=size)
-    mean = np.full(size, np.nan)
-    np.divide(s1, count, out=mean, where=known)
-    if aggregate == "mean":
-        height = mean
+    if aggregate == "mean":  # the sums, divided in place (no third grid-sized array)
+        empty = count == 0
+        height = np.bincount(point_cell, weights=z, minlength=size)
+        np.divide(height, count, out=height, where=~empty)
+        height[empty] = np.nan
     else:
         order = np.lexsort((z, point_cell))
         cells_sorted = point_cell[order]
@@ -523,37 +535,42 @@ class Project(Stage):
                lambda v, *, name: choice(v, _AGGREGATES, name=name)),
     )
 
-    def global_frame(self, scan: Scan) -> Frame:
+    def global_frame(self, scan: Scan, *, drawn=None) -> Frame:
         """The one frame of the whole scan: the option's axis or normal, else the robust best-fit plane, turned in
-        its plane to the footprint (:func:`aligned_to_footprint`)."""
-        frame_opt = self["frame"]
+        its plane to the footprint (:func:`aligned_to_footprint`). ``drawn``: as for :func:`fit_plane_frame`."""
+        points, frame_opt = scan.points, self["frame"]
+        drawn = _sample(points, _SAMPLE, drawn=drawn)
         if isinstance(frame_opt, list):
-            return normal_frame(scan.points, frame_opt)
+            return normal_frame(points, frame_opt, drawn=drawn)
         if frame_opt in ("x", "y", "z"):
-            return axis_frame(scan.points, frame_opt)
-        if frame_opt == "auto" and not scan.is_mesh and _raster(scan.points[:, :2]) is not None:
+            return axis_frame(points, frame_opt, drawn=drawn)
+        if frame_opt == "auto" and not scan.is_mesh and _raster(points[:, :2], drawn=drawn[:, :2]) is not None:
             # a raster handed over as points (a DEM's nodes, a range image's pixels) is a height field over its
             # own grid: a fitted plane would tilt the grid, and the fill could no longer work on it
-            return axis_frame(scan.points, "z")
+            return axis_frame(points, "z", drawn=drawn)
         try:
-            frame = fit_plane_frame(scan.points)
+            frame = fit_plane_frame(points, drawn=drawn)
         except ValueError as err:
             raise self.error(f"{scan.label}: {err}") from None
-        return aligned_to_footprint(frame, scan.points) if self["align"] else frame
+        return aligned_to_footprint(frame, points, drawn=drawn) if self["align"] else frame
 
     def run(self, scan: Scan, frame: Frame | None = None) -> HeightField:
         """The scan's height field over the frame the options choose, or over ``frame`` (a hole's local frame)."""
         points = scan.points
         local_frame = frame is not None
+        # one random sample of the points for every step that judges them by a sample (frame, raster, folds)
+        drawn = _sample(points, _SAMPLE)
         if frame is None:
-            frame = self.global_frame(scan)
+            frame = self.global_frame(scan, drawn=drawn)
         local = frame.to_local(points)
+        # the same rows of local: to_local transforms each row alone
+        local_drawn = local if drawn is points else frame.to_local(drawn)
         spacing = median_spacing(local[:, :2])
         lattice = None
         if self["cell_size"] == "auto":
             if not spacing > 0:
                 raise self.error(f"{scan.label}: all points project to the same spot; cannot choose a cell size")
-            lattice = None if scan.is_mesh else _raster(local[:, :2])
+            lattice = None if scan.is_mesh else _raster(local[:, :2], drawn=local_drawn[:, :2])
             if lattice is not None:  # a raster is filled on its own grid: one node a cell, at its centre
                 cell_size = lattice[0]
             else:  # a mesh's faces cover its cells: cells need not hold several vertices there
@@ -572,5 +589,5 @@ class Project(Stage):
                                     shape=height.shape)
         return HeightField(frame=frame, grid_origin=grid_origin, cell_size=float(cell_size), height=height,
                            count=count, point_cell=point_cell, aggregate=self["aggregate"],
-                           folded_fraction=folded_fraction(local), spacing=float(spacing), covered=covered,
-                           gridded=lattice is not None, local_xy=local[:, :2])
+                           folded_fraction=folded_fraction(local, drawn=local_drawn), spacing=float(spacing),
+                           covered=covered, gridded=lattice is not None, local_xy=local[:, :2])

@@ -27,12 +27,19 @@ def test_threaded_rotation_is_the_serial_one_to_the_bit():
     rot = np.linalg.qr(rng.normal(size=(3, 3)))[0]
     rot[2] *= np.sign(np.linalg.det(rot))
     frame = Frame(rotation=rot, origin=p[0])
-    serial = np.concatenate([np.einsum("ij,kj->ik", p[s:s + Frame._CHUNK] - frame.origin, frame.rotation)
-                             for s in range(0, len(p), Frame._CHUNK)])
-    assert np.array_equal(frame.to_local(p), serial)
-    assert np.array_equal(frame.to_scan(serial), np.concatenate(
-        [np.einsum("ij,jk->ik", serial[s:s + Frame._CHUNK], frame.rotation) + frame.origin
-         for s in range(0, len(p), Frame._CHUNK)]))
+    local = frame.to_local(p)
+    # each row alone, whatever block it falls in: a sample of rows transformed gives those rows of the whole
+    # (Project transforms its random sample of the points instead of gathering it from the local coordinates)
+    rows = np.sort(rng.choice(len(p), 1001, replace=False))
+    assert np.array_equal(frame.to_local(p[rows]), local[rows])
+    assert np.array_equal(frame.to_local(np.asfortranarray(p)), local)
+    serial = np.concatenate([frame.to_local(p[s:s + 1000]) for s in range(0, len(p), 1000)])
+    assert np.array_equal(local, serial)
+    # the rigid motion itself, to rounding (coordinates ~4e6: an ulp is 5e-10)
+    assert np.allclose(local, (p - frame.origin) @ rot.T, rtol=0, atol=1e-9)
+    back = frame.to_scan(local)
+    assert np.array_equal(back[rows], frame.to_scan(local[rows]))
+    assert np.allclose(back, p, rtol=0, atol=4e-9)
 
 
 def test_error_in_a_block_reaches_the_caller():

@@ -281,3 +281,15 @@ def test_small_clouds_and_determinism():
     xy, _ = synth.poisson(50_000, [Shape("disc", (110, 110), (8.0,))], seed=9)
     a, b = detect_sampling_holes(xy), detect_sampling_holes(xy)
     assert a.n_holes == b.n_holes == 1 and np.array_equal(a.labels, b.labels)
+
+
+def test_nonzero2d_is_numpys_nonzero():
+    from stages.detect.sampling import _nonzero2d
+
+    rng = np.random.default_rng(8)
+    for shape, p in (((37, 4096), 1e-4), ((64, 129), 0.5), ((5, 7), 1.0), ((3, 4), 0.0), ((0, 6), 0.5), ((6, 0), 0.5)):
+        mask = rng.random(shape) < p
+        for a in (mask, mask.astype(np.int32) * 7, mask[:, ::-1]):  # bool, labels, a strided view
+            rows, cols = _nonzero2d(a)
+            ref = np.nonzero(a)
+            assert np.array_equal(rows, ref[0]) and np.array_equal(cols, ref[1]) and rows.dtype == ref[0].dtype

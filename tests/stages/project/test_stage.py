@@ -158,3 +158,22 @@ def test_a_swath_at_45_degrees_is_gridded_along_itself():
     centres = field.frame.to_scan(np.c_[[h.centroid for h in holes], np.zeros(len(holes))])[:, :2] @ turn
     assert len(holes) == 2
     assert np.sort(np.round(centres[:, 0] / 50)).tolist() == [3.0, 6.0]  # at x = 150 and 300 along the swath
+
+
+def test_one_sample_serves_every_sampled_step():
+    """Project draws its random sample of the points once (frame fit, footprint alignment, raster check, folded
+    fraction): the same frame and fraction, to the bit, as each function drawing its own."""
+    from stages.project import aligned_to_footprint, axis_frame, folded_fraction
+
+    rng = np.random.default_rng(5)
+    uv = rng.random((260_000, 2)) * [4.0, 1.0]  # more points than the 200 k sample: the sample is a true subset
+    z = 0.1 * np.sin(3 * uv[:, 0])
+    z[(uv[:, 0] < 1.0) & (rng.random(len(uv)) < 0.5)] += 0.6  # a second sheet over a quarter: folded cells
+    c, s = np.cos(0.7), np.sin(0.7)  # a strip turned in its plane: the alignment turns the frame
+    pts = np.c_[uv[:, 0] * c - uv[:, 1] * s, uv[:, 0] * s + uv[:, 1] * c, z] + [5e5, 4e6, 100.0]
+    field = Project().run(Scan(points=pts))
+    frame = aligned_to_footprint(fit_plane_frame(pts), pts)
+    assert not np.array_equal(frame.rotation, fit_plane_frame(pts).rotation)  # the alignment did turn it
+    assert np.array_equal(field.frame.rotation, frame.rotation) and np.array_equal(field.frame.origin, frame.origin)
+    assert field.folded_fraction == folded_fraction(frame.to_local(pts)) > 0.05
+    assert np.array_equal(Project(frame="z").run(Scan(points=pts)).frame.origin, axis_frame(pts, "z").origin)
