@@ -110,7 +110,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from stages.blocks import column_bounds, for_blocks
+from stages.blocks import column_bounds, cores, for_blocks
 
 __all__ = ["raster_lattice", "SamplingHoles", "detect_sampling_holes", "grid_like", "LatticeGaps", "lattice_gaps",
            "enclosed_labels"]
@@ -503,6 +503,17 @@ def _fill_nearest(field, valid):
     return field[idx[0], idx[1]]
 
 
+def _block_bincount(idx, size):
+    """``np.bincount(idx, minlength=size)`` of 4-byte indices, a block at a time: no 8-byte copy of all of them
+    (whole where the grid is larger than a block, where a block's counts would cost more than its indices)."""
+    if size > _CHUNK:
+        return np.bincount(idx, minlength=size)
+    count = np.zeros(size, dtype=np.int64)
+    for s in range(0, len(idx), _CHUNK):
+        count += np.bincount(idx[s:s + _CHUNK], minlength=size)
+    return count
+
+
 def _nonzero2d(mask):
     """``np.nonzero`` of a 2-D mask, the same (rows, cols) in the same order: from the flat indices, which numpy
     finds 4-30x faster than the 2-D ones (the sparser the mask, the larger the gain). Two index arrays at a time,
@@ -542,12 +553,7 @@ def _statistical(xy, box, *, cell, false_rate, min_spacings, tile_points, max_ce
         np.add(cy, cx, out=cid[s:e])
 
     for_blocks(n, _CHUNK, coarse_block)
-    if ncx * ncy > _CHUNK:  # (past ~67 M points, where a block's counts would cost more than its points)
-        ccount = np.bincount(cid, minlength=ncx * ncy)
-    else:  # counted a block at a time: no 8-byte copy of every point's cell
-        ccount = np.zeros(ncx * ncy, dtype=np.int64)
-        for s in range(0, n, _CHUNK):
-            ccount += np.bincount(cid[s:s + _CHUNK], minlength=ncx * ncy)
+    ccount = _block_bincount(cid, ncx * ncy)
     cc_occ = ccount[ccount > 0].astype(np.float64)
     rho_med = _weighted_quantile(cc_occ, cc_occ, 0.5) / c0 ** 2
     rho_hi = _weighted_quantile(cc_occ, cc_occ, 0.9) / c0 ** 2
@@ -571,7 +577,7 @@ def _statistical(xy, box, *, cell, false_rate, min_spacings, tile_points, max_ce
     nx, ny = ntx * tc, nty * tc
     origin = lo - _MARGIN * c
     D, psub = _distance_field(xy, origin, c, ny, nx, tc // _SUB, ntx * _SUB)
-    nsub = np.bincount(psub, minlength=nty * ntx * _SUB * _SUB).reshape(nty * _SUB, ntx * _SUB)
+    nsub = _block_bincount(psub, nty * ntx * _SUB * _SUB).reshape(nty * _SUB, ntx * _SUB)
     ntile = nsub.reshape(nty, _SUB, ntx, _SUB).sum(axis=(1, 3))
 
     bbox_cells = (_MARGIN, min(int((hi[1] - origin[1]) / c) + 1, ny),
@@ -1231,7 +1237,7 @@ def _exact_tail(ctx, g_eff, valid, cap):
     qx = (cc[:, None] + off[None, :, 1] + 0.5).ravel()
     qy = (rr[:, None] + off[None, :, 0] + 0.5).ravel()
     tree = cKDTree(pts, balanced_tree=False, compact_nodes=False)  # builds 2x faster; the same distances
-    d = tree.query(np.c_[qx, qy], k=1)[0].reshape(len(rr), len(off)).max(axis=1)
+    d = tree.query(np.c_[qx, qy], k=1, workers=cores())[0].reshape(len(rr), len(off)).max(axis=1)
     # the grid's bias on the 90th percentile of D over the footprint, on an 11 x 11 lattice of cells per tile
     pt = np.flatnonzero(pick.ravel())
     lat = (np.arange(11) * tc) // 11 + tc // 22
@@ -1239,7 +1245,7 @@ def _exact_tail(ctx, g_eff, valid, cap):
     lj = (pt % ntx)[:, None, None] * tc + lat[None, None, :]
     li, lj = np.broadcast_arrays(li, lj)
     dg = D[li, lj].reshape(len(pt), -1).astype(np.float64)
-    dx = tree.query(np.c_[lj.ravel() + 0.5, li.ravel() + 0.5], k=1)[0].reshape(len(pt), -1)
+    dx = tree.query(np.c_[lj.ravel() + 0.5, li.ravel() + 0.5], k=1, workers=cores())[0].reshape(len(pt), -1)
     inside = dg <= cap.ravel()[pt][:, None]
     # per sampled tile with >= 60 cells inside; np.quantile along rows of the tiles with as many cells (the same
     # values as one call per tile), a loop over the distinct counts (at most 62)
@@ -1700,14 +1706,13 @@ def _nn_stats(xy, cid, ncx, ncy, windows=12, seed=0, interior=False):
             ok = (yy >= 0) & (yy < ncy) & (xx >= 0) & (xx < ncx)
             flag[yy[ok] * ncx + xx[ok]] = 1
     flag[chosen] = 2
-    tag = flag[cid]
-    near = np.flatnonzero(tag > 0)
+    near = _points_where(flag > 0, cid)
     pts = xy[near]
-    q = xy[near[tag[near] == 2]]
+    q = xy[near[flag[cid[near]] == 2]]
     if len(pts) < 3 or len(q) == 0:
         return float("nan"), 1.0, 1.0, 0.0
     k = min(9, len(pts))
-    d, i = cKDTree(pts).query(q, k=k)
+    d, i = cKDTree(pts).query(q, k=k, workers=cores())  # each query alone: the same on threads
     d = d[:, 1:]
     i = i[:, 1:]
     first = np.argmax(d > 0, axis=1)  # nearest distinct neighbour
