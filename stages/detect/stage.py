@@ -221,10 +221,10 @@ def _distinct_share(field: HeightField, local_xy, *, window=40, least=5000):
     return len(np.unique(places)) / max(len(pts), 1)
 
 
-def _points_by_cell(point_cell, wanted_cells, cells):
-    """Indices of the points lying in each of ``wanted_cells`` (flat cell ids below ``cells``, the grid's count),
+def _points_by_cell(point_cell, wanted_cells, n_cells):
+    """Indices of the points lying in each of ``wanted_cells`` (flat cell ids below ``n_cells``, the grid's count),
     as (cells_sorted, starts, idx): the points of ``cells_sorted[k]`` are ``idx[starts[k]:starts[k+1]]``."""
-    flag = np.zeros(cells, dtype=bool)
+    flag = np.zeros(n_cells, dtype=bool)
     flag[wanted_cells] = True
     cand = _points_where(flag, point_cell)
     order = np.argsort(point_cell[cand], kind="stable")
